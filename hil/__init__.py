@@ -1,0 +1,1 @@
+"""Hardware-in-the-loop plant simulator: plant, sensors, flight-controller emulator, rig."""

@@ -1,0 +1,1 @@
+"""usv-autopilot onboard software: pure control core and thin I/O adapters."""
