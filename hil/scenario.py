@@ -1,0 +1,152 @@
+"""Scenario files: what the simulator runs, and their variants.
+
+A scenario file is YAML with a base configuration and a `variants` mapping; each variant overrides
+only the keys it names (deep merge). Paths inside the file (the vessel files) are relative to the
+file. Every error names the file, the key and the reason (onboard.schema.ConfigError).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hil.plant import CurrentConfig, PlantParams
+from onboard.autopilot import AutopilotConfig
+from onboard.path import PathSpec
+from onboard.schema import ConfigError, build, deep_merge, load_yaml_file, num
+from onboard.vessel import VesselParams
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Body-origin initial state of a boat (the paper's Table 2 convention)."""
+
+    x_m: float
+    y_m: float
+    psi_deg: float = num(default=0.0, unit="deg")
+    u_mps: float = num(default=0.0, unit="m/s")
+    v_mps: float = num(default=0.0, unit="m/s")
+    r_rad_s: float = num(default=0.0, unit="rad/s")
+
+
+@dataclass(frozen=True)
+class BoatSpec:
+    initial: InitialState
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """The simulated hull: a vessel file (default: the controller's) with optional changes."""
+
+    vessel: str | None = None
+    scale: dict[str, float] = field(default_factory=dict)  # multiplicative, e.g. {m22: 1.1}
+    thrust_lag_s: float | None = num(default=None, min=0.0, max=5.0, unit="s")
+
+
+@dataclass(frozen=True)
+class MissionSpec:
+    speed_mps: float = num(gt=0.0, max=30.0, unit="m/s")  # u_d
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    name: str
+    vessel: str  # the controller's vessel file, relative to the scenario file
+    path: PathSpec
+    mission: MissionSpec
+    boats: dict[str, BoatSpec]
+    duration_s: float = num(gt=0.0, max=86400.0, unit="s")
+    description: str = ""
+    stop_at_path_end: bool = True
+    plant_rate_hz: float = num(default=100.0, min=10.0, max=2000.0, unit="Hz")
+    control_rate_hz: float = num(default=20.0, min=10.0, max=50.0, unit="Hz")
+    settle_band_m: float = num(default=0.5, gt=0.0, unit="m")
+    steady_start_s: float = num(default=0.0, min=0.0, unit="s")
+    steady_end_s: float | None = num(default=None, gt=0.0, unit="s")
+    current: CurrentConfig = field(default_factory=CurrentConfig)
+    plant: PlantSpec = field(default_factory=PlantSpec)
+    autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+
+    def __post_init__(self) -> None:
+        if not self.boats:
+            raise ValueError("boats: a scenario needs at least one boat")
+        ratio = self.plant_rate_hz / self.control_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                "plant_rate_hz: must be a whole multiple of control_rate_hz "
+                f"({self.plant_rate_hz} / {self.control_rate_hz})"
+            )
+
+
+@dataclass(frozen=True)
+class ResolvedScenario:
+    """One variant of a scenario with its vessel files loaded."""
+
+    source: Path
+    variant: str
+    config: ScenarioConfig
+    vessel: VesselParams  # what the controller believes
+    plant: PlantParams  # what the water does
+    raw: dict[str, Any]  # the merged mapping, recorded in metrics.json
+
+
+def plant_params_from_vessel(v: VesselParams, thrust_lag_s: float | None) -> PlantParams:
+    """The plant's own parameter set, read from a vessel file (no controller model code)."""
+    m, d, b = v.mass, v.damping, v.input
+    return PlantParams(
+        m11=m.m11, m22=m.m22, m23=m.m23, m33=m.m33,
+        d11=d.d11, d22=d.d22, d23=d.d23, d32=d.d32, d33=d.d33,
+        b11=b.b11, b22=b.b22, b32=b.b32,
+        thrust_lag_s=v.thrust_lag_s if thrust_lag_s is None else thrust_lag_s,
+    )  # fmt: skip
+
+
+def _load_vessel(scenario_file: Path, rel: str, key: str) -> VesselParams:
+    path = (scenario_file.parent / rel).resolve()
+    if not path.is_file():
+        raise ConfigError(str(scenario_file), key, f"vessel file {str(path)!r} does not exist")
+    return build(VesselParams, load_yaml_file(path), str(path))
+
+
+def load_scenario(path: str | Path) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """Read a scenario file: (base mapping, {variant name: override mapping})."""
+    file = Path(path)
+    data = load_yaml_file(file)
+    variants = data.pop("variants", None) or {}
+    if not isinstance(variants, dict) or not all(isinstance(v, dict) for v in variants.values()):
+        raise ConfigError(str(file), "variants", "must map variant names to mappings")
+    return data, {str(k): v for k, v in variants.items()}
+
+
+def resolve(path: str | Path, variant: str | None) -> list[ResolvedScenario]:
+    """All variants of a scenario file (or one), validated before anything runs."""
+    file = Path(path)
+    base, variants = load_scenario(file)
+    source = str(file)
+    build(ScenarioConfig, base, source)  # base errors are reported against the base keys
+    if variant is not None and variant not in variants:
+        known = ", ".join(sorted(variants)) or "none"
+        raise ConfigError(source, "variants", f"no variant {variant!r} (known: {known})")
+    names = [variant] if variant is not None else (list(variants) or ["base"])
+    out = []
+    for name in names:
+        merged = deep_merge(base, variants.get(name, {}))
+        cfg = build(ScenarioConfig, merged, source, f"variants.{name}" if name in variants else "")
+        vessel = _load_vessel(file, cfg.vessel, "vessel")
+        plant_vessel = (
+            vessel
+            if cfg.plant.vessel is None
+            else _load_vessel(file, cfg.plant.vessel, "plant.vessel")
+        )
+        try:
+            plant = plant_params_from_vessel(plant_vessel, cfg.plant.thrust_lag_s).scaled(
+                cfg.plant.scale
+            )
+        except ValueError as exc:
+            raise ConfigError(source, "plant.scale", str(exc)) from exc
+        if not all(math.isfinite(f) and f > 0.0 for f in cfg.plant.scale.values()):
+            raise ConfigError(source, "plant.scale", "scale factors must be positive numbers")
+        out.append(ResolvedScenario(file, name, cfg, vessel, plant, merged))
+    return out

@@ -1,0 +1,210 @@
+"""In-process simulator: the control tick called directly, the plant integrated between ticks.
+
+The controller gets the plant's true state (converted to its pivot point with ITS OWN model), as
+the paper assumes; the estimator comes with the MAVLink work. Commands are held between ticks
+(zero-order hold). Metrics are computed from the plant's truth only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hil.metrics import BoatTrace, compute_metrics
+from hil.plant import Plant, PlantState
+from hil.scenario import ResolvedScenario, resolve
+from onboard.autopilot import Autopilot
+from onboard.estimate import nav_from_body_state
+from onboard.path import build_path, errors, project
+from onboard.schema import to_plain
+from onboard.vessel import VesselModel
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class RunResult:
+    variant: str
+    sim_time_s: float
+    wall_time_s: float
+    traces: dict[str, BoatTrace]
+    extras: dict[str, dict[str, np.ndarray]]  # per boat: beta_hat, lookahead, u_ref, ...
+
+
+_EXTRA_KEYS = ("beta_hat", "lookahead_m", "u_ref_mps", "psi_r_rad", "v_b_mps", "w")
+
+
+def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResult:
+    """Run one scenario variant to its end (duration, or every boat at the end of its path)."""
+    cfg = resolved.config
+    vessel = VesselModel(resolved.vessel)
+    plant = Plant(resolved.plant, cfg.current)
+    path = build_path(cfg.path)
+    n_sub = round(cfg.plant_rate_hz / cfg.control_rate_hz)
+    dt_plant = 1.0 / cfg.plant_rate_hz
+    dt_ctrl = 1.0 / cfg.control_rate_hz
+    n_ticks = math.floor(cfg.duration_s / dt_ctrl + 1e-9) + 1
+
+    boats = list(cfg.boats)
+    states = {}
+    pilots = {}
+    w_true: dict[str, float] = {}
+    cols: dict[str, dict[str, list[float]]] = {}
+    for b in boats:
+        ini = cfg.boats[b].initial
+        states[b] = PlantState(
+            ini.x_m, ini.y_m, math.radians(ini.psi_deg), ini.u_mps, ini.v_mps, ini.r_rad_s
+        )
+        pilots[b] = Autopilot(vessel, path, cfg.autopilot)
+        cols[b] = {k: [] for k in (*_TRACE_KEYS, *_EXTRA_KEYS)}
+    wall0 = time.perf_counter()
+    t = 0.0
+    done = dict.fromkeys(boats, False)
+    next_report = 0.0
+    for k in range(n_ticks):
+        t = k * dt_ctrl
+        Vx, Vy = cfg.current.velocity(t)
+        commands = {}
+        for b in boats:
+            s = states[b]
+            nav = nav_from_body_state(
+                vessel, s.x_m, s.y_m, s.psi_rad, s.u_mps, s.v_mps, s.r_rad_s, Vx, Vy
+            )
+            out = pilots[b].tick(nav, t, cfg.mission.speed_mps)
+            commands[b] = (out.surge_force_n, out.yaw_moment_nm)
+            # Truth: the controller's pivot point projected orthogonally onto the path.
+            w_guess = w_true.get(b, out.w)
+            w_true[b] = project(path, nav.x_m, nav.y_m, w_guess)
+            _, y_e_true = errors(path.frame(w_true[b]), nav.x_m, nav.y_m)
+            c = cols[b]
+            for key, value in (
+                ("t_s", t), ("x_m", nav.x_m), ("y_m", nav.y_m), ("psi_rad", s.psi_rad),
+                ("u_mps", s.u_mps), ("r_rad_s", s.r_rad_s), ("y_e_m", y_e_true),
+                ("psi_d_rad", out.psi_d_rad), ("u_mission_mps", out.u_mission_mps),
+                ("T_u_n", out.surge_force_n), ("T_r_nm", out.yaw_moment_nm),
+                ("beta_hat", out.beta_hat), ("lookahead_m", out.lookahead_m),
+                ("u_ref_mps", out.u_ref_mps), ("psi_r_rad", out.psi_r_rad),
+                ("v_b_mps", nav.v_b_mps), ("w", out.w),
+            ):  # fmt: skip
+                c[key].append(value)
+            if out.path_complete and cfg.stop_at_path_end:
+                done[b] = True
+        if all(done.values()):
+            break
+        for b in boats:
+            T_u, T_r = commands[b]
+            for i in range(n_sub):
+                plant.step(states[b], t + i * dt_plant, dt_plant, T_u, T_r)
+        if progress is not None and t >= next_report:
+            b0 = boats[0]
+            y_e0, u0 = cols[b0]["y_e_m"][-1], states[b0].u_mps
+            progress(
+                f"  [{resolved.variant}] t={t:6.1f} s  {b0}: y_e={y_e0:+8.3f} m  u={u0:5.2f} m/s"
+            )
+            next_report += 50.0
+    wall = time.perf_counter() - wall0
+    px, py = path.sample(400)
+    traces = {}
+    extras = {}
+    for b in boats:
+        c = cols[b]
+        traces[b] = BoatTrace(
+            **{key: np.asarray(c[key]) for key in _TRACE_KEYS}, path_x_m=px, path_y_m=py
+        )
+        extras[b] = {key: np.asarray(c[key]) for key in _EXTRA_KEYS}
+    return RunResult(resolved.variant, t, wall, traces, extras)
+
+
+_TRACE_KEYS = (
+    "t_s", "x_m", "y_m", "psi_rad", "u_mps", "r_rad_s", "y_e_m",
+    "psi_d_rad", "u_mission_mps", "T_u_n", "T_r_nm",
+)  # fmt: skip
+
+
+def metrics_for(resolved: ResolvedScenario, result: RunResult) -> dict[str, object]:
+    cfg = resolved.config
+    window = (cfg.steady_start_s, cfg.steady_end_s)
+    return {
+        "sim_time_s": result.sim_time_s,
+        "wall_time_s": result.wall_time_s,
+        "config": to_plain(cfg) | {"plant_params": to_plain(resolved.plant)},
+        "boats": {
+            b: compute_metrics(tr, cfg.settle_band_m, window).to_dict()
+            for b, tr in result.traces.items()
+        },
+    }
+
+
+def run_file(
+    scenario_path: str | Path,
+    out_dir: str | Path,
+    variant: str | None = None,
+    plots: bool = True,
+    progress: Progress | None = print,
+) -> dict[str, object]:
+    """`usv-hil sim`: run the variants of a scenario file and write metrics, CSVs and plots."""
+    resolved = resolve(scenario_path, variant)  # every variant validated before any runs
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs: dict[str, object] = {}
+    all_traces = {}
+    for r in resolved:
+        if progress:
+            progress(f"{r.config.name} / {r.variant}: running {r.config.duration_s:.0f} s")
+        result = run(r, progress)
+        runs[r.variant] = metrics_for(r, result)
+        all_traces[r.variant] = result.traces
+        for b, tr in result.traces.items():
+            tr.to_csv(out / f"{r.variant}_{b}.csv")
+            extra = result.extras[b]
+            np.savetxt(
+                out / f"{r.variant}_{b}_controller.csv",
+                np.column_stack([tr.t_s, *extra.values()]),
+                delimiter=",",
+                header=",".join(["t_s", *extra]),
+                comments="",
+                fmt="%.9g",
+            )
+        if progress:
+            rt = result.sim_time_s / max(result.wall_time_s, 1e-9)
+            sim_s, wall_s = result.sim_time_s, result.wall_time_s
+            progress(f"  done: {sim_s:.1f} s simulated in {wall_s:.2f} s ({rt:.0f}x real time)")
+            for b, m in runs[r.variant]["boats"].items():  # type: ignore[index]
+                progress("  " + b + ": " + ", ".join(f"{k}={_fmt(v)}" for k, v in m.items()))
+    name = resolved[0].config.name
+    doc: dict[str, object] = {"scenario": name, "runs": runs}
+    (out / "metrics.json").write_text(json.dumps(_finite(doc), indent=2, allow_nan=False) + "\n")
+    if plots:
+        try:
+            from hil.plots import plot_runs
+
+            files = plot_runs(all_traces, out, name)
+            if progress:
+                progress(f"plots: {', '.join(p.name for p in files)}")
+        except RuntimeError as exc:  # matplotlib missing: metrics and CSVs are still written
+            if progress:
+                progress(f"plots skipped: {exc}")
+    if progress:
+        progress(f"wrote {out / 'metrics.json'}")
+    return doc
+
+
+def _fmt(v: object) -> str:
+    return "null" if v is None else f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def _finite(obj: object) -> object:
+    """JSON has no NaN or infinity: a diverged run records null, not an invalid file."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj

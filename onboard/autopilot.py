@@ -1,0 +1,219 @@
+"""One control tick: (navigation state, time, mission speed) -> (thrust command, status). Pure.
+
+This composes the per-cycle algorithm of METHOD 7: path and errors, guidance, heading reference,
+speed reference and envelope, the feedback-linearising laws, saturation, and the integration of
+the controller's own states (path parameter w, drift estimate beta_hat, reference model, dirty
+derivative, speed reference, modelled thrust) with forward Euler. Time comes in as an argument;
+the integration step is the measured interval between ticks, so the same object runs in the
+in-process simulator, on the bench and at sea.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from onboard import control as ctl
+from onboard.control import ControlConfig, HeadingReference, TorqueBudget
+from onboard.estimate import NavState
+from onboard.guidance import GuidanceConfig, guide, wrap
+from onboard.path import Path
+from onboard.vessel import VesselModel
+
+# A tick interval longer than this is a gap (a stalled loop or a restart), not an integration step.
+MAX_INTEGRATION_STEP_S = 0.5
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+
+
+@dataclass(frozen=True, slots=True)
+class TickOutput:
+    """Command and everything worth recording about how it came about."""
+
+    surge_force_n: float  # after saturation
+    yaw_moment_nm: float  # after saturation
+    surge_saturated: bool
+    torque_saturated: bool
+    path_complete: bool
+    w: float
+    x_e_m: float
+    y_e_m: float
+    psi_d_rad: float
+    psi_r_rad: float
+    r_r_rad_s: float
+    beta_hat: float
+    lookahead_m: float
+    u_mission_mps: float
+    u_cmd_mps: float
+    u_ref_mps: float
+    r_max_rad_s: float
+
+
+class Autopilot:
+    """Holds the controller states between ticks; no I/O and no clock of its own."""
+
+    def __init__(self, vessel: VesselModel, path: Path, cfg: AutopilotConfig) -> None:
+        self.vessel = vessel
+        self.path = path
+        self.cfg = cfg
+        self.budget = TorqueBudget(vessel, cfg.control)
+        lim = cfg.control.limits
+        self._T_u_max = lim.max_surge_force_n
+        self._T_u_min = (
+            None
+            if lim.max_surge_force_n is None
+            else -(lim.max_reverse_surge_force_n or lim.max_surge_force_n)
+        )
+        self._T_r_max = lim.max_yaw_moment_nm
+        self._started = False
+        self._t_last_s = 0.0
+        # States and their derivatives from the last tick (integrated at the start of the next).
+        self.w = 0.0
+        self.beta_hat = 0.0
+        self.psi_r = 0.0
+        self.r_r = 0.0
+        self.psi_d_dot_filtered = 0.0
+        self.u_ref = 0.0
+        self.v_b_ff = 0.0
+        self.T_u_hat = 0.0
+        self.T_r_hat = 0.0
+        self._w_dot = 0.0
+        self._beta_hat_dot = 0.0
+        self._r_r_dot = 0.0
+        self._dd_dot = 0.0
+        self._u_ref_dot = 0.0
+        self._v_b_ff_dot = 0.0
+        self._T_u_sent = 0.0
+        self._T_r_sent = 0.0
+        self._torque_saturated = False
+
+    def reset(self, nav: NavState) -> None:
+        """(Re-)initialise on the path by a global nearest-point search (METHOD 3.2)."""
+        self.w = self.path.nearest(nav.x_m, nav.y_m)
+        self.beta_hat = 0.0
+        self.psi_r = nav.psi_rad
+        self.r_r = nav.r_rad_s
+        self.u_ref = nav.u_mps
+        self.v_b_ff = nav.v_b_mps
+        self.T_u_hat = self.T_r_hat = 0.0
+        self._w_dot = self._beta_hat_dot = self._r_r_dot = self._dd_dot = self._u_ref_dot = 0.0
+        self._v_b_ff_dot = 0.0
+        self._T_u_sent = self._T_r_sent = 0.0
+        self._torque_saturated = False
+        self.psi_d_dot_filtered = 0.0
+        self._first_tick = True
+        self._started = True
+
+    def _integrate(self, dt: float) -> None:
+        """Forward Euler over the interval since the last tick (METHOD 7 step 8)."""
+        self.w += dt * self._w_dot
+        b = self.beta_hat + dt * self._beta_hat_dot
+        gcfg = self.cfg.guidance
+        if gcfg.anti_windup:
+            b = min(max(b, -gcfg.beta_max_rad), gcfg.beta_max_rad)
+        self.beta_hat = b
+        self.psi_r = wrap(self.psi_r + dt * self.r_r)
+        self.r_r += dt * self._r_r_dot
+        self.psi_d_dot_filtered += dt * self._dd_dot
+        self.u_ref += dt * self._u_ref_dot
+        self.v_b_ff += dt * self._v_b_ff_dot
+        tau = self.cfg.control.thrust_lag.tau_c_s
+        # Modelled actual thrust follows what was really sent (after saturation), or it winds up.
+        alpha = min(dt / tau, 1.0)
+        self.T_u_hat += alpha * (self._T_u_sent - self.T_u_hat)
+        self.T_r_hat += alpha * (self._T_r_sent - self.T_r_hat)
+
+    def tick(self, nav: NavState, t_s: float, u_mission_mps: float) -> TickOutput:
+        if not self._started:
+            self.reset(nav)
+        dt = t_s - self._t_last_s if not self._first_tick else 0.0
+        if 0.0 < dt <= MAX_INTEGRATION_STEP_S:
+            self._integrate(dt)
+        self._t_last_s = t_s
+        cfg = self.cfg
+        ccfg = cfg.control
+        vessel = self.vessel
+        u, v_b, r, psi = nav.u_mps, nav.v_b_mps, nav.r_rad_s, nav.psi_rad
+
+        r_max = self.budget.r_max(u)
+        tau_ff = cfg.guidance.sideslip_filter_s
+        if tau_ff > 0.0:
+            self._v_b_ff_dot = (v_b - self.v_b_ff) / max(tau_ff, 1e-3)
+        else:
+            self.v_b_ff = v_b
+            self._v_b_ff_dot = vessel.v_b_dot(u, v_b, r)
+        g = guide(
+            cfg.guidance, vessel, self.path, nav, self.w, self.beta_hat, r_max,
+            self._torque_saturated, self.v_b_ff, self._v_b_ff_dot,
+        )  # fmt: skip
+
+        # Heading reference (METHOD 7 step 4).
+        ref_cfg = ccfg.reference_model
+        if self._first_tick:
+            self.psi_d_dot_filtered = g.psi_d_dot_rad_s
+            if not ref_cfg.enabled:
+                self.psi_r, self.r_r = g.psi_d_rad, g.psi_d_dot_rad_s
+        # Dirty derivative of psi_d_dot -> psi_d_ddot (METHOD 4.5).
+        self._dd_dot = (g.psi_d_dot_rad_s - self.psi_d_dot_filtered) / ccfg.tau_d_s
+        r_limit = r_max if r_max is not None else ref_cfg.r_cap
+        if ref_cfg.enabled:
+            self._r_r_dot = ctl.reference_model_rates(
+                ref_cfg, g.psi_d_rad, g.psi_d_dot_rad_s, self.psi_r, self.r_r, r_limit
+            )
+            ref = HeadingReference(self.psi_r, self.r_r, self._r_r_dot)
+        else:
+            self.psi_r, self.r_r = g.psi_d_rad, g.psi_d_dot_rad_s
+            self._r_r_dot = 0.0
+            ref = HeadingReference(g.psi_d_rad, g.psi_d_dot_rad_s, self._dd_dot)
+
+        # Speed reference (METHOD 7 step 5): envelope, then the rate limiter.
+        u_cmd = u_mission_mps
+        if ccfg.speed_envelope and self._T_r_max is not None:
+            u_cmd = ctl.speed_envelope(
+                self.budget, u_cmd, wrap(g.psi_d_rad - psi), r, ref.r_r_rad_s
+            )
+        self._u_ref_dot = ctl.speed_reference_rate(ccfg, u_cmd, self.u_ref)
+
+        # Control laws (METHOD 7 step 6) and saturation (step 7).
+        T_u = ctl.surge_force(vessel, ccfg, u, v_b, r, self.u_ref, self._u_ref_dot)
+        if ccfg.thrust_lag.enabled:
+            T_r = ctl.heading_moment_lag_extended(
+                vessel, ccfg, u, v_b, r, psi, ref, self.T_r_hat, self.T_u_hat
+            )
+        else:
+            T_r = ctl.heading_moment(vessel, ccfg, u, v_b, r, psi, ref)
+        path_complete = self.w >= self.path.w_end
+        if path_complete or not (math.isfinite(T_u) and math.isfinite(T_r)):
+            # End of path (METHOD 3.2): stop. Non-finite output never reaches the actuators.
+            T_u, T_r = 0.0, 0.0
+        T_u, surge_sat = ctl.saturate(T_u, self._T_u_min, self._T_u_max)
+        T_r_lim = self._T_r_max
+        T_r, torque_sat = ctl.saturate(T_r, None if T_r_lim is None else -T_r_lim, T_r_lim)
+        self._torque_saturated = torque_sat
+        self._T_u_sent, self._T_r_sent = T_u, T_r
+        self._w_dot = g.w_dot
+        self._beta_hat_dot = g.beta_hat_dot
+        self._first_tick = False
+        return TickOutput(
+            surge_force_n=T_u,
+            yaw_moment_nm=T_r,
+            surge_saturated=surge_sat,
+            torque_saturated=torque_sat,
+            path_complete=path_complete,
+            w=self.w,
+            x_e_m=g.x_e_m,
+            y_e_m=g.y_e_m,
+            psi_d_rad=g.psi_d_rad,
+            psi_r_rad=ref.psi_r_rad,
+            r_r_rad_s=ref.r_r_rad_s,
+            beta_hat=self.beta_hat,
+            lookahead_m=g.lookahead_m,
+            u_mission_mps=u_mission_mps,
+            u_cmd_mps=u_cmd,
+            u_ref_mps=self.u_ref,
+            r_max_rad_s=r_limit,
+        )

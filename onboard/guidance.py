@@ -1,0 +1,181 @@
+"""Adaptive-lookahead integral line-of-sight guidance (METHOD 4), with its baselines.
+
+One configuration covers the four laws the project compares (METHOD 4.4):
+- plain LOS: fixed lookahead (delta_chi_m = 0), gamma = 0;
+- the paper's Algorithm 1: fixed lookahead 8 m, gamma 0.005, no anti-windup;
+- the paper's Algorithm 2: adaptive lookahead (paper eq. 30 with |y_e|), gamma 0.0009;
+- recommended: adaptive lookahead, projection and gating anti-windup, sideslip feed-forward,
+  analytic psi_d_dot, gamma 0.002.
+
+The functions are pure: the path-parameter w and the drift estimate beta_hat are states the caller
+integrates (onboard.autopilot), here we only compute their derivatives.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from onboard.estimate import NavState
+from onboard.path import Path, errors
+from onboard.schema import num
+from onboard.vessel import VesselModel
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap(angle_rad: float) -> float:
+    """Map an angle to [-pi, pi)."""
+    return (angle_rad + math.pi) % TWO_PI - math.pi
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """Guidance parameters; defaults are METHOD 7's recommended single-boat set."""
+
+    delta_min_m: float = num(default=6.0, gt=0.0, unit="m")
+    delta_chi_m: float = num(default=8.0, min=0.0, unit="m")  # 0: fixed lookahead delta_min_m
+    sigma: float = num(default=3.0, min=0.0, unit="1/sqrt(m)")
+    # y0 of the smooth rho = (y^2 + y0^2)^(1/4) - y0^(1/2) (METHOD 4.1); 0 = the paper's |y|^(1/2).
+    rho_smoothing_m: float = num(default=0.0, min=0.0, unit="m")
+    gamma: float = num(default=0.002, min=0.0, unit="1/m^2")  # adaptation gain; 0 = no integral
+    anti_windup: bool = True  # projection and gating (METHOD 4.3)
+    beta_max_rad: float = num(default=0.25, gt=0.0, max=1.5, unit="rad")
+    y_gate_m: float = num(default=10.0, gt=0.0, unit="m")
+    freeze_when_torque_saturated: bool = True
+    # beta_ff of METHOD 4.2: `measured` feeds forward the (filtered) measured sideslip; `model`
+    # the steady-turn sideslip v_b = -X(u) r_p / Y for the path's own turn rate r_p (no feedback).
+    sideslip_feedforward: Literal["measured", "model", "off"] = "model"
+    # Low-pass time constant on the measured sideslip before it is fed forward. The raw feed-forward
+    # closes a fast loop psi -> v_b -> psi_d of gain about -X(u)/u (0.76 at 3 m/s) that limit-cycles
+    # under model mismatch; see README "Deviations from METHOD.md". 0 = unfiltered.
+    sideslip_filter_s: float = num(default=1.0, min=0.0, max=30.0, unit="s")
+    # Include beta_ff_dot in psi_d_dot (METHOD 4.5). Off by default: see README "Deviations".
+    sideslip_rate_feedforward: bool = False
+    adaptation_speed: Literal["relative", "ground"] = "relative"
+    k_s: float = num(default=1.0, min=0.0, unit="1/s")  # path-parameter update gain (METHOD 3.2)
+    psi_d_dot: Literal["analytic", "none"] = "analytic"  # METHOD 4.5
+    # Lookahead floor from the turning ability (METHOD 5.4-4); used when a torque limit is set.
+    lookahead_floor: bool = True
+    d_turn: float = num(default=1.0, gt=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceOutput:
+    psi_d_rad: float
+    psi_d_dot_rad_s: float
+    x_e_m: float
+    y_e_m: float
+    w_dot: float
+    beta_hat_dot: float
+    lookahead_m: float
+    gamma_p_rad: float
+    kappa_per_m: float
+
+
+def lookahead(cfg: GuidanceConfig, y_e_m: float) -> tuple[float, float]:
+    """Delta(y_e) of paper eq. (30) as corrected in METHOD 4.1, and h'(y) = d(y/Delta)/dy (4.5)."""
+    if cfg.delta_chi_m == 0.0 or cfg.sigma == 0.0:
+        delta = cfg.delta_min_m + cfg.delta_chi_m
+        return delta, 1.0 / delta
+    a = abs(y_e_m)
+    y0 = cfg.rho_smoothing_m
+    if y0 > 0.0:
+        q = (a * a + y0 * y0) ** 0.25
+        rho = q - math.sqrt(y0)
+        # y rho'(y) = y^2 / (2 (y^2 + y0^2)^(3/4))
+        y_rho_prime = a * a / (2.0 * q**3)
+    else:
+        rho = math.sqrt(a)
+        y_rho_prime = 0.5 * rho
+    decay = cfg.delta_chi_m * math.exp(-cfg.sigma * rho)
+    delta = cfg.delta_min_m + decay
+    # h' = 1/Delta - y Delta'/Delta^2, with y Delta' = -sigma decay y rho'(y).
+    return delta, 1.0 / delta + cfg.sigma * decay * y_rho_prime / (delta * delta)
+
+
+def guide(
+    cfg: GuidanceConfig,
+    vessel: VesselModel,
+    path: Path,
+    nav: NavState,
+    w: float,
+    beta_hat: float,
+    r_max_rad_s: float | None,
+    torque_saturated: bool,
+    v_b_ff_mps: float,
+    v_b_ff_dot_mps2: float,
+) -> GuidanceOutput:
+    """One guidance evaluation at path parameter w (METHOD 7, steps 2-3).
+
+    v_b_ff_mps is the (filtered) sideslip velocity to feed forward, v_b_ff_dot_mps2 its rate.
+    """
+    f = path.frame(w)
+    x_e, y_e = errors(f, nav.x_m, nav.y_m)
+    c, s = math.cos(f.gamma_p_rad), math.sin(f.gamma_p_rad)
+    v_t = nav.vg_x_mps * c + nav.vg_y_mps * s
+    v_n = -nav.vg_x_mps * s + nav.vg_y_mps * c
+    # METHOD 3.2: w_dot = (v_g.t + k_s x_e)/|p'|, which keeps x_e -> 0 (replaces paper's U/|p'|).
+    w_dot = (v_t + cfg.k_s * x_e) / f.ds_dw
+    gamma_p_dot = f.kappa_per_m * f.ds_dw * w_dot
+    y_e_dot = v_n - gamma_p_dot * x_e
+
+    delta, h_prime = lookahead(cfg, y_e)
+    gain_scale = 1.0
+    U_rel = math.hypot(nav.u_mps, nav.v_b_mps)
+    if cfg.lookahead_floor and r_max_rad_s is not None and r_max_rad_s > 0.0:
+        # METHOD 5.4-4: turn radius, or the near-path LOS rate demand U |y_e| / Delta^2 <= r_max.
+        U_g = math.hypot(nav.vg_x_mps, nav.vg_y_mps)
+        radius = U_g / r_max_rad_s
+        near = math.sqrt(U_g * abs(y_e) / r_max_rad_s)
+        floor = cfg.d_turn * min(radius, near)
+        if floor > delta:
+            gain_scale = (delta / floor) ** 2  # keep the adaptation's damping (METHOD 5.4-4)
+            delta = floor
+            h_prime = 1.0 / delta if radius <= near else 0.5 / delta
+
+    beta_ff = 0.0
+    beta_ff_dot = 0.0
+    if cfg.sideslip_feedforward == "model":
+        u_ff = max(nav.u_mps, 0.5)
+        v_b_ss = -vessel.X(u_ff) * gamma_p_dot / vessel.Y(u_ff)
+        beta_ff = math.atan2(v_b_ss, u_ff)
+    elif cfg.sideslip_feedforward == "measured":
+        # METHOD 4.2 / 4.5: feed forward the relative sideslip of the pivot point.
+        u_ff = max(nav.u_mps, 0.5)
+        beta_ff = math.atan2(v_b_ff_mps, u_ff)
+        if cfg.sideslip_rate_feedforward:
+            beta_ff_dot = u_ff * v_b_ff_dot_mps2 / (u_ff * u_ff + v_b_ff_mps * v_b_ff_mps)
+
+    beta_hat_dot = 0.0
+    if cfg.gamma > 0.0:
+        U = U_rel if cfg.adaptation_speed == "relative" else math.hypot(nav.vg_x_mps, nav.vg_y_mps)
+        # Paper eq. (29) with METHOD 4.3's corrections.
+        beta_hat_dot = (
+            gain_scale
+            * cfg.gamma
+            * U
+            * delta
+            * y_e
+            / math.sqrt(delta * delta + (y_e + delta * beta_hat) ** 2)
+        )
+        if cfg.anti_windup:
+            if abs(y_e) >= cfg.y_gate_m:
+                beta_hat_dot = 0.0  # gate: no adaptation during the approach
+            elif (beta_hat >= cfg.beta_max_rad and beta_hat_dot > 0.0) or (
+                beta_hat <= -cfg.beta_max_rad and beta_hat_dot < 0.0
+            ):
+                beta_hat_dot = 0.0  # projection onto [-beta_max, beta_max]
+        if cfg.freeze_when_torque_saturated and torque_saturated:
+            beta_hat_dot = 0.0
+
+    e = y_e / delta + beta_hat
+    # METHOD 4.2: psi_d = gamma_p - beta_ff - atan(y_e/Delta + beta_hat).
+    psi_d = wrap(f.gamma_p_rad - beta_ff - math.atan(e))
+    psi_d_dot = 0.0
+    if cfg.psi_d_dot == "analytic":
+        psi_d_dot = gamma_p_dot - beta_ff_dot - (h_prime * y_e_dot + beta_hat_dot) / (1.0 + e * e)
+    return GuidanceOutput(
+        psi_d, psi_d_dot, x_e, y_e, w_dot, beta_hat_dot, delta, f.gamma_p_rad, f.kappa_per_m
+    )

@@ -1,0 +1,356 @@
+"""Paths for guidance: straight lines, C2 splines through waypoints, and lateral offsets (METHOD 3).
+
+A path is p_p(w) with parameter w in [w_start, w_end]. Guidance needs, at a given w, the point, the
+tangent angle gamma_p = atan2(y', x') (METHOD 3.1; not arctan(y'/x')), the curvature kappa and the
+parameter speed |p'| = ds/dw. Every path is extended by its tangent lines before w_start and after
+w_end, so a boat that starts behind the start or runs past the end is still guided (the spline is
+never extrapolated as a cubic).
+
+Frames: any right-handed horizontal frame (x, y); in NED x is north and y east, so gamma_p is the
+compass course of the path and the normal n = [-sin gamma_p, cos gamma_p] points to starboard.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class PathFrame:
+    """Path quantities at one parameter value (METHOD 3.1)."""
+
+    x_m: float
+    y_m: float
+    gamma_p_rad: float  # tangent direction
+    kappa_per_m: float  # signed curvature, positive turning from +x towards +y (starboard in NED)
+    ds_dw: float  # |p'(w)|: arc length per unit parameter
+
+
+class Path(Protocol):
+    """What guidance needs from a path."""
+
+    @property
+    def w_start(self) -> float: ...
+
+    @property
+    def w_end(self) -> float: ...
+
+    @property
+    def min_radius_m(self) -> float: ...
+
+    def frame(self, w: float) -> PathFrame: ...
+
+    def nearest(self, x_m: float, y_m: float) -> float: ...
+
+    def arc_length(self, w: float) -> float: ...
+
+    def sample(self, n: int) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+def errors(frame: PathFrame, x_m: float, y_m: float) -> tuple[float, float]:
+    """Along-track and cross-track errors (x_e, y_e) of a point (METHOD 3.2, paper eq. 19)."""
+    c, s = math.cos(frame.gamma_p_rad), math.sin(frame.gamma_p_rad)
+    dx, dy = x_m - frame.x_m, y_m - frame.y_m
+    return dx * c + dy * s, -dx * s + dy * c
+
+
+def project(path: Path, x_m: float, y_m: float, w_guess: float, iterations: int = 4) -> float:
+    """Orthogonal projection near w_guess by Newton steps on x_e(w) = 0.
+
+    d x_e / dw = -|p'| (1 - kappa y_e), so each step is x_e / (|p'| (1 - kappa y_e)).
+    """
+    w = w_guess
+    for _ in range(iterations):
+        f = path.frame(w)
+        x_e, y_e = errors(f, x_m, y_m)
+        denom = f.ds_dw * (1.0 - f.kappa_per_m * y_e)
+        if denom <= 1e-9:
+            break  # inside the centre of curvature: the projection is not unique; stay put
+        step = x_e / denom
+        w += step
+        if abs(step) < 1e-9:
+            break
+    return w
+
+
+class StraightPath:
+    """p_p(w) = p0 + w t with w arc length in [0, length] (METHOD 3.1)."""
+
+    def __init__(self, start: tuple[float, float], end: tuple[float, float]) -> None:
+        dx, dy = end[0] - start[0], end[1] - start[1]
+        length = math.hypot(dx, dy)
+        if length <= 0.0:
+            raise ValueError("a straight path needs two distinct points")
+        self.start = start
+        self.end = end
+        self._length = length
+        self._gamma = math.atan2(dy, dx)
+        self._c, self._s = dx / length, dy / length
+
+    @property
+    def w_start(self) -> float:
+        return 0.0
+
+    @property
+    def w_end(self) -> float:
+        return self._length
+
+    @property
+    def min_radius_m(self) -> float:
+        return math.inf
+
+    def frame(self, w: float) -> PathFrame:
+        return PathFrame(
+            self.start[0] + w * self._c, self.start[1] + w * self._s, self._gamma, 0.0, 1.0
+        )
+
+    def nearest(self, x_m: float, y_m: float) -> float:
+        # Closed form on a line (METHOD 3.2, "Initialisation").
+        return (x_m - self.start[0]) * self._c + (y_m - self.start[1]) * self._s
+
+    def arc_length(self, w: float) -> float:
+        return w
+
+    def sample(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        w = np.linspace(0.0, self._length, max(n, 2))
+        return self.start[0] + w * self._c, self.start[1] + w * self._s
+
+
+def _not_a_knot_coefficients(knots: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Coefficients (a, b, c, d) per segment of the not-a-knot cubic interpolant.
+
+    Solves the 4n x 4n system directly: interpolation at both ends of every segment, C1 and C2 at
+    interior knots, and continuity of the third derivative at the first and last interior knots
+    (for three points: one parabola, as scipy's CubicSpline gives).
+    """
+    n = len(knots) - 1
+    h = np.diff(knots)
+    A = np.zeros((4 * n, 4 * n))
+    rhs = np.zeros(4 * n)
+    row = 0
+    for k in range(n):
+        A[row, 4 * k] = 1.0
+        rhs[row] = values[k]
+        row += 1
+        A[row, 4 * k : 4 * k + 4] = [1.0, h[k], h[k] ** 2, h[k] ** 3]
+        rhs[row] = values[k + 1]
+        row += 1
+    for k in range(n - 1):  # C1 and C2 at knot k+1
+        A[row, 4 * k : 4 * k + 4] = [0.0, 1.0, 2 * h[k], 3 * h[k] ** 2]
+        A[row, 4 * (k + 1) + 1] = -1.0
+        row += 1
+        A[row, 4 * k : 4 * k + 4] = [0.0, 0.0, 2.0, 6 * h[k]]
+        A[row, 4 * (k + 1) + 2] = -2.0
+        row += 1
+    if n == 2:
+        A[row, 3] = 1.0
+        A[row + 1, 7] = 1.0
+    else:
+        A[row, 3], A[row, 7] = 1.0, -1.0
+        A[row + 1, 4 * (n - 2) + 3], A[row + 1, 4 * (n - 1) + 3] = 1.0, -1.0
+    return np.linalg.solve(A, rhs).reshape(n, 4)
+
+
+class SplinePath:
+    """C2 parametric cubic spline through waypoints, chord-length parameter (METHOD 3.1 [choice]).
+
+    Not-a-knot ends, as scipy's CubicSpline; the parameter is cumulative chord length, not arc
+    length, so every formula divides by |p'|. Arc length is tabulated for formation bookkeeping.
+    """
+
+    _SAMPLES_PER_SEGMENT = 64
+
+    def __init__(self, waypoints: list[tuple[float, float]] | tuple[tuple[float, float], ...]):
+        pts = np.asarray(waypoints, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3:
+            raise ValueError("a spline path needs at least three (x, y) waypoints")
+        chords = np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))
+        if np.any(chords <= 0.0):
+            raise ValueError("consecutive waypoints must differ")
+        knots = np.concatenate([[0.0], np.cumsum(chords)])
+        self.waypoints = [(float(p[0]), float(p[1])) for p in pts]
+        self._knots: list[float] = [float(k) for k in knots]
+        cx = _not_a_knot_coefficients(knots, pts[:, 0])
+        cy = _not_a_knot_coefficients(knots, pts[:, 1])
+        self._cx: list[tuple[float, float, float, float]] = [tuple(map(float, c)) for c in cx]  # type: ignore[misc]
+        self._cy: list[tuple[float, float, float, float]] = [tuple(map(float, c)) for c in cy]  # type: ignore[misc]
+        # Dense table of parameter -> (arc length, position) for arc length and nearest point.
+        w_tab = np.linspace(0.0, knots[-1], self._SAMPLES_PER_SEGMENT * (len(knots) - 1) + 1)
+        frames = [self._inside(float(w)) for w in w_tab]
+        speed = np.array([f.ds_dw for f in frames])
+        s_tab = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(w_tab))])
+        self._w_tab = w_tab
+        self._s_tab = s_tab
+        self._x_tab = np.array([f.x_m for f in frames])
+        self._y_tab = np.array([f.y_m for f in frames])
+        kappa_max = max(abs(f.kappa_per_m) for f in frames)
+        self._min_radius = math.inf if kappa_max == 0.0 else 1.0 / kappa_max
+        self._start = frames[0]
+        self._end = frames[-1]
+
+    @property
+    def w_start(self) -> float:
+        return 0.0
+
+    @property
+    def w_end(self) -> float:
+        return self._knots[-1]
+
+    @property
+    def min_radius_m(self) -> float:
+        return self._min_radius
+
+    @property
+    def length_m(self) -> float:
+        return float(self._s_tab[-1])
+
+    def _inside(self, w: float) -> PathFrame:
+        k = min(max(bisect.bisect_right(self._knots, w) - 1, 0), len(self._cx) - 1)
+        s = w - self._knots[k]
+        ax, bx, cx, dx = self._cx[k]
+        ay, by, cy, dy = self._cy[k]
+        x = ax + s * (bx + s * (cx + s * dx))
+        y = ay + s * (by + s * (cy + s * dy))
+        x1 = bx + s * (2.0 * cx + 3.0 * s * dx)
+        y1 = by + s * (2.0 * cy + 3.0 * s * dy)
+        x2 = 2.0 * cx + 6.0 * s * dx
+        y2 = 2.0 * cy + 6.0 * s * dy
+        speed = math.hypot(x1, y1)
+        # METHOD 3.1: gamma_p = atan2(y', x'), kappa = (x' y'' - y' x'') / |p'|^3.
+        return PathFrame(x, y, math.atan2(y1, x1), (x1 * y2 - y1 * x2) / speed**3, speed)
+
+    def frame(self, w: float) -> PathFrame:
+        if w < 0.0:
+            return _tangent_extension(self._start, w)
+        if w > self._knots[-1]:
+            return _tangent_extension(self._end, w - self._knots[-1])
+        return self._inside(w)
+
+    def nearest(self, x_m: float, y_m: float) -> float:
+        """Global nearest point (METHOD 3.2 "Initialisation"), refined by Newton steps."""
+        d2 = (self._x_tab - x_m) ** 2 + (self._y_tab - y_m) ** 2
+        candidates = [project(self, x_m, y_m, float(self._w_tab[int(np.argmin(d2))]))]
+        # Behind the start or past the end, the nearest point may lie on a tangent extension.
+        x_e_start, _ = errors(self._start, x_m, y_m)
+        if x_e_start < 0.0:
+            candidates.append(x_e_start / self._start.ds_dw)
+        x_e_end, _ = errors(self._end, x_m, y_m)
+        if x_e_end > 0.0:
+            candidates.append(self._knots[-1] + x_e_end / self._end.ds_dw)
+
+        def distance_sq(w: float) -> float:
+            f = self.frame(w)
+            return (f.x_m - x_m) ** 2 + (f.y_m - y_m) ** 2
+
+        return min(candidates, key=distance_sq)
+
+    def arc_length(self, w: float) -> float:
+        if w < 0.0:
+            return w * self._start.ds_dw
+        if w > self._knots[-1]:
+            return float(self._s_tab[-1]) + (w - self._knots[-1]) * self._end.ds_dw
+        return float(np.interp(w, self._w_tab, self._s_tab))
+
+    def sample(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        w = np.linspace(0.0, self._knots[-1], max(n, 2))
+        frames = [self._inside(float(v)) for v in w]
+        return np.array([f.x_m for f in frames]), np.array([f.y_m for f in frames])
+
+
+def _tangent_extension(anchor: PathFrame, dw: float) -> PathFrame:
+    """Straight continuation of a path from an end point, at the end's parameter speed."""
+    ds = dw * anchor.ds_dw
+    return PathFrame(
+        anchor.x_m + ds * math.cos(anchor.gamma_p_rad),
+        anchor.y_m + ds * math.sin(anchor.gamma_p_rad),
+        anchor.gamma_p_rad,
+        0.0,
+        anchor.ds_dw,
+    )
+
+
+class OffsetPath:
+    """p_l(w) = p_p(w) + l n(w): a formation slot's path (METHOD 3.1, "Offset path").
+
+    Same tangent; |p_l'| = |p'| (1 - l kappa); curvature kappa / (1 - l kappa). Valid while
+    |l kappa| < 1 everywhere, which the constructor checks.
+    """
+
+    def __init__(self, base: Path, lateral_offset_m: float) -> None:
+        self.base = base
+        self.lateral_offset_m = lateral_offset_m
+        if abs(lateral_offset_m) >= base.min_radius_m:
+            raise ValueError(
+                f"lateral offset {lateral_offset_m:.1f} m is not feasible: the path's minimum "
+                f"radius is {base.min_radius_m:.1f} m (need |l kappa| < 1)"
+            )
+
+    @property
+    def w_start(self) -> float:
+        return self.base.w_start
+
+    @property
+    def w_end(self) -> float:
+        return self.base.w_end
+
+    @property
+    def min_radius_m(self) -> float:
+        return self.base.min_radius_m - abs(self.lateral_offset_m)
+
+    def frame(self, w: float) -> PathFrame:
+        f = self.base.frame(w)
+        offset = self.lateral_offset_m
+        scale = 1.0 - offset * f.kappa_per_m
+        return PathFrame(
+            f.x_m - offset * math.sin(f.gamma_p_rad),
+            f.y_m + offset * math.cos(f.gamma_p_rad),
+            f.gamma_p_rad,
+            f.kappa_per_m / scale,
+            f.ds_dw * scale,
+        )
+
+    def nearest(self, x_m: float, y_m: float) -> float:
+        return project(self, x_m, y_m, self.base.nearest(x_m, y_m), iterations=8)
+
+    def arc_length(self, w: float) -> float:
+        # Formation bookkeeping measures along-track progress on the reference path (METHOD 6.1).
+        return self.base.arc_length(w)
+
+    def sample(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        w = np.linspace(self.w_start, self.w_end, max(n, 2))
+        frames = [self.frame(float(v)) for v in w]
+        return np.array([f.x_m for f in frames]), np.array([f.y_m for f in frames])
+
+
+@dataclass(frozen=True)
+class PathSpec:
+    """A path as configured: local (x, y) waypoints in metres.
+
+    kind `auto` is a straight line for two waypoints and a C2 spline for three or more.
+    """
+
+    waypoints: tuple[tuple[float, float], ...]
+    kind: Literal["auto", "line", "spline"] = "auto"
+
+    def __post_init__(self) -> None:
+        n = len(self.waypoints)
+        if n < 2:
+            raise ValueError(f"waypoints: a path needs at least two waypoints (got {n})")
+        if self.kind == "line" and n != 2:
+            raise ValueError(f"waypoints: a line takes exactly two waypoints (got {n})")
+        if self.kind == "spline" and n < 3:
+            raise ValueError(f"waypoints: a spline takes at least three waypoints (got {n})")
+        for a, b in zip(self.waypoints, self.waypoints[1:], strict=False):
+            if a == b:
+                raise ValueError(f"waypoints: consecutive waypoints must differ (repeated {a})")
+
+
+def build_path(spec: PathSpec) -> StraightPath | SplinePath:
+    if len(spec.waypoints) == 2:
+        return StraightPath(spec.waypoints[0], spec.waypoints[1])
+    return SplinePath(spec.waypoints)
