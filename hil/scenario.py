@@ -130,23 +130,28 @@ def resolve(path: str | Path, variant: str | None) -> list[ResolvedScenario]:
         known = ", ".join(sorted(variants)) or "none"
         raise ConfigError(source, "variants", f"no variant {variant!r} (known: {known})")
     names = [variant] if variant is not None else (list(variants) or ["base"])
-    out = []
-    for name in names:
-        merged = deep_merge(base, variants.get(name, {}))
-        cfg = build(ScenarioConfig, merged, source, f"variants.{name}" if name in variants else "")
-        vessel = _load_vessel(file, cfg.vessel, "vessel")
-        plant_vessel = (
-            vessel
-            if cfg.plant.vessel is None
-            else _load_vessel(file, cfg.plant.vessel, "plant.vessel")
+    return [
+        resolve_mapping(file, name, deep_merge(base, variants.get(name, {})), name in variants)
+        for name in names
+    ]
+
+
+def resolve_mapping(
+    file: Path, name: str, merged: dict[str, Any], is_variant: bool = True
+) -> ResolvedScenario:
+    """Validate one merged scenario mapping and load the vessel files it names."""
+    source = str(file)
+    cfg = build(ScenarioConfig, merged, source, f"variants.{name}" if is_variant else "")
+    vessel = _load_vessel(file, cfg.vessel, "vessel")
+    plant_vessel = (
+        vessel if cfg.plant.vessel is None else _load_vessel(file, cfg.plant.vessel, "plant.vessel")
+    )
+    if not all(math.isfinite(f) and f > 0.0 for f in cfg.plant.scale.values()):
+        raise ConfigError(source, "plant.scale", "scale factors must be positive numbers")
+    try:
+        plant = plant_params_from_vessel(plant_vessel, cfg.plant.thrust_lag_s).scaled(
+            cfg.plant.scale
         )
-        try:
-            plant = plant_params_from_vessel(plant_vessel, cfg.plant.thrust_lag_s).scaled(
-                cfg.plant.scale
-            )
-        except ValueError as exc:
-            raise ConfigError(source, "plant.scale", str(exc)) from exc
-        if not all(math.isfinite(f) and f > 0.0 for f in cfg.plant.scale.values()):
-            raise ConfigError(source, "plant.scale", "scale factors must be positive numbers")
-        out.append(ResolvedScenario(file, name, cfg, vessel, plant, merged))
-    return out
+    except ValueError as exc:
+        raise ConfigError(source, "plant.scale", str(exc)) from exc
+    return ResolvedScenario(file, name, cfg, vessel, plant, merged)

@@ -191,6 +191,7 @@ def run_file(
             if progress:
                 progress(f"plots skipped: {exc}")
     if progress:
+        progress(summary_table(runs))
         progress(f"wrote {out / 'metrics.json'}")
     return doc
 
@@ -208,3 +209,27 @@ def _finite(obj: object) -> object:
     if isinstance(obj, list | tuple):
         return [_finite(v) for v in obj]
     return obj
+
+
+_SUMMARY_COLUMNS = (
+    ("settle_time_s", "settle[s]"),
+    ("overshoot_m", "overshoot[m]"),
+    ("cross_track_rms_m", "xte_rms[m]"),
+    ("cross_track_max_m", "xte_max[m]"),
+    ("heading_err_rms_deg", "hdg_rms[deg]"),
+    ("peak_thrust_n", "Tu_peak[N]"),
+    ("peak_torque_nm", "Tr_peak[Nm]"),
+    ("peak_yaw_rate_rad_s", "r_peak[rad/s]"),
+)
+
+
+def summary_table(runs: dict[str, object]) -> str:
+    """One line per (variant, boat) with the headline figures, for the console."""
+    header = f"{'variant':<22} {'boat':<6} " + " ".join(f"{h:>13}" for _, h in _SUMMARY_COLUMNS)
+    lines = [header]
+    for variant, doc in runs.items():
+        boats = doc["boats"]  # type: ignore[index]
+        for boat, m in boats.items():
+            cells = " ".join(f"{_fmt(m[k]):>13}" for k, _ in _SUMMARY_COLUMNS)
+            lines.append(f"{variant:<22} {boat:<6} {cells}")
+    return "\n".join(lines)
