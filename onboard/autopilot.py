@@ -98,7 +98,8 @@ class Autopilot:
         self.psi_r = nav.psi_rad
         self.r_r = nav.r_rad_s
         self.u_ref = nav.u_mps
-        self.v_b_ff = nav.v_b_mps
+        # The model-based feed-forward starts from rest; the filtered one from the measurement.
+        self.v_b_ff = nav.v_b_mps if self.cfg.guidance.sideslip_feedforward == "measured" else 0.0
         self.T_u_hat = self.T_r_hat = 0.0
         self._w_dot = self._beta_hat_dot = self._r_r_dot = self._dd_dot = self._u_ref_dot = 0.0
         self._v_b_ff_dot = 0.0
@@ -140,16 +141,11 @@ class Autopilot:
         u, v_b, r, psi = nav.u_mps, nav.v_b_mps, nav.r_rad_s, nav.psi_rad
 
         r_max = self.budget.r_max(u)
-        tau_ff = cfg.guidance.sideslip_filter_s
-        if tau_ff > 0.0:
-            self._v_b_ff_dot = (v_b - self.v_b_ff) / max(tau_ff, 1e-3)
-        else:
-            self.v_b_ff = v_b
-            self._v_b_ff_dot = vessel.v_b_dot(u, v_b, r)
         g = guide(
             cfg.guidance, vessel, self.path, nav, self.w, self.beta_hat, r_max,
-            self._torque_saturated, self.v_b_ff, self._v_b_ff_dot,
+            self._torque_saturated, self.v_b_ff,
         )  # fmt: skip
+        self._v_b_ff_dot = g.v_b_ff_dot_mps2
 
         # Heading reference (METHOD 7 step 4).
         ref_cfg = ccfg.reference_model

@@ -27,7 +27,9 @@ TWO_PI = 2.0 * math.pi
 
 def wrap(angle_rad: float) -> float:
     """Map an angle to [-pi, pi)."""
-    return (angle_rad + math.pi) % TWO_PI - math.pi
+    wrapped = (angle_rad + math.pi) % TWO_PI - math.pi
+    # Just below -pi the modulo rounds up to exactly 2 pi, which would give +pi.
+    return wrapped - TWO_PI if wrapped >= math.pi else wrapped
 
 
 @dataclass(frozen=True)
@@ -44,15 +46,17 @@ class GuidanceConfig:
     beta_max_rad: float = num(default=0.25, gt=0.0, max=1.5, unit="rad")
     y_gate_m: float = num(default=10.0, gt=0.0, unit="m")
     freeze_when_torque_saturated: bool = True
-    # beta_ff of METHOD 4.2: `measured` feeds forward the (filtered) measured sideslip; `model`
-    # the steady-turn sideslip v_b = -X(u) r_p / Y for the path's own turn rate r_p (no feedback).
+    # beta_ff of METHOD 4.2. `measured`: the (filtered) measured sideslip. `model`: the sideslip
+    # the zero dynamics v_b_dot = X(u) r + Y v_b would build up if the boat turned exactly at the
+    # path's own rate gamma_p_dot (no feedback from the boat's motion): see README "Deviations".
     sideslip_feedforward: Literal["measured", "model", "off"] = "model"
     # Low-pass time constant on the measured sideslip before it is fed forward. The raw feed-forward
     # closes a fast loop psi -> v_b -> psi_d of gain about -X(u)/u (0.76 at 3 m/s) that limit-cycles
     # under model mismatch; see README "Deviations from METHOD.md". 0 = unfiltered.
     sideslip_filter_s: float = num(default=1.0, min=0.0, max=30.0, unit="s")
-    # Include beta_ff_dot in psi_d_dot (METHOD 4.5). Off by default: see README "Deviations".
-    sideslip_rate_feedforward: bool = False
+    # Include beta_ff_dot in psi_d_dot (METHOD 4.5). With `measured` and no filter this is
+    # METHOD's literal form, which limit-cycles with the recommended gains (README "Deviations").
+    sideslip_rate_feedforward: bool = True
     adaptation_speed: Literal["relative", "ground"] = "relative"
     k_s: float = num(default=1.0, min=0.0, unit="1/s")  # path-parameter update gain (METHOD 3.2)
     psi_d_dot: Literal["analytic", "none"] = "analytic"  # METHOD 4.5
@@ -72,6 +76,7 @@ class GuidanceOutput:
     lookahead_m: float
     gamma_p_rad: float
     kappa_per_m: float
+    v_b_ff_dot_mps2: float
 
 
 def lookahead(cfg: GuidanceConfig, y_e_m: float) -> tuple[float, float]:
@@ -105,11 +110,11 @@ def guide(
     r_max_rad_s: float | None,
     torque_saturated: bool,
     v_b_ff_mps: float,
-    v_b_ff_dot_mps2: float,
 ) -> GuidanceOutput:
     """One guidance evaluation at path parameter w (METHOD 7, steps 2-3).
 
-    v_b_ff_mps is the (filtered) sideslip velocity to feed forward, v_b_ff_dot_mps2 its rate.
+    v_b_ff_mps is the feed-forward sideslip state (model or filtered measurement); its rate is
+    returned for the caller to integrate.
     """
     f = path.frame(w)
     x_e, y_e = errors(f, nav.x_m, nav.y_m)
@@ -137,16 +142,22 @@ def guide(
 
     beta_ff = 0.0
     beta_ff_dot = 0.0
-    if cfg.sideslip_feedforward == "model":
+    v_b_ff_dot = 0.0
+    if cfg.sideslip_feedforward != "off":
         u_ff = max(nav.u_mps, 0.5)
-        v_b_ss = -vessel.X(u_ff) * gamma_p_dot / vessel.Y(u_ff)
-        beta_ff = math.atan2(v_b_ss, u_ff)
-    elif cfg.sideslip_feedforward == "measured":
-        # METHOD 4.2 / 4.5: feed forward the relative sideslip of the pivot point.
-        u_ff = max(nav.u_mps, 0.5)
-        beta_ff = math.atan2(v_b_ff_mps, u_ff)
+        v_ff = v_b_ff_mps
+        if cfg.sideslip_feedforward == "model":
+            # The zero dynamics (METHOD 2.4) driven by the path's turn rate instead of r.
+            v_b_ff_dot = vessel.X(u_ff) * gamma_p_dot + vessel.Y(u_ff) * v_ff
+        elif cfg.sideslip_filter_s > 0.0:
+            v_b_ff_dot = (nav.v_b_mps - v_ff) / cfg.sideslip_filter_s
+        else:
+            # METHOD 4.2 / 4.5 literally: the measured sideslip and its model rate.
+            v_ff = nav.v_b_mps
+            v_b_ff_dot = vessel.v_b_dot(nav.u_mps, nav.v_b_mps, nav.r_rad_s)
+        beta_ff = math.atan2(v_ff, u_ff)
         if cfg.sideslip_rate_feedforward:
-            beta_ff_dot = u_ff * v_b_ff_dot_mps2 / (u_ff * u_ff + v_b_ff_mps * v_b_ff_mps)
+            beta_ff_dot = u_ff * v_b_ff_dot / (u_ff * u_ff + v_ff * v_ff)
 
     beta_hat_dot = 0.0
     if cfg.gamma > 0.0:
@@ -177,5 +188,6 @@ def guide(
     if cfg.psi_d_dot == "analytic":
         psi_d_dot = gamma_p_dot - beta_ff_dot - (h_prime * y_e_dot + beta_hat_dot) / (1.0 + e * e)
     return GuidanceOutput(
-        psi_d, psi_d_dot, x_e, y_e, w_dot, beta_hat_dot, delta, f.gamma_p_rad, f.kappa_per_m
-    )
+        psi_d, psi_d_dot, x_e, y_e, w_dot, beta_hat_dot, delta, f.gamma_p_rad, f.kappa_per_m,
+        v_b_ff_dot,
+    )  # fmt: skip

@@ -188,10 +188,35 @@ class SplinePath:
         self._s_tab = s_tab
         self._x_tab = np.array([f.x_m for f in frames])
         self._y_tab = np.array([f.y_m for f in frames])
-        kappa_max = max(abs(f.kappa_per_m) for f in frames)
+        kappa_max = self._max_abs_curvature(w_tab)
         self._min_radius = math.inf if kappa_max == 0.0 else 1.0 / kappa_max
         self._start = frames[0]
         self._end = frames[-1]
+
+    def _max_abs_curvature(self, w_tab: np.ndarray) -> float:
+        """max |kappa|, refined by golden-section search around each sampled local maximum.
+
+        The offset-feasibility check (|l kappa| < 1) depends on it, so the table's sampling
+        must not miss the peak.
+        """
+
+        def k_abs(w: float) -> float:
+            return abs(self._inside(w).kappa_per_m)
+
+        samples = [k_abs(float(w)) for w in w_tab]
+        best = max(samples)
+        inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
+        for i in range(1, len(samples) - 1):
+            if samples[i] >= samples[i - 1] and samples[i] >= samples[i + 1]:
+                a, b = float(w_tab[i - 1]), float(w_tab[i + 1])
+                for _ in range(40):
+                    c, d = b - inv_phi * (b - a), a + inv_phi * (b - a)
+                    if k_abs(c) > k_abs(d):
+                        b = d
+                    else:
+                        a = c
+                best = max(best, k_abs(0.5 * (a + b)))
+        return best
 
     @property
     def w_start(self) -> float:
@@ -234,20 +259,9 @@ class SplinePath:
     def nearest(self, x_m: float, y_m: float) -> float:
         """Global nearest point (METHOD 3.2 "Initialisation"), refined by Newton steps."""
         d2 = (self._x_tab - x_m) ** 2 + (self._y_tab - y_m) ** 2
-        candidates = [project(self, x_m, y_m, float(self._w_tab[int(np.argmin(d2))]))]
-        # Behind the start or past the end, the nearest point may lie on a tangent extension.
-        x_e_start, _ = errors(self._start, x_m, y_m)
-        if x_e_start < 0.0:
-            candidates.append(x_e_start / self._start.ds_dw)
-        x_e_end, _ = errors(self._end, x_m, y_m)
-        if x_e_end > 0.0:
-            candidates.append(self._knots[-1] + x_e_end / self._end.ds_dw)
-
-        def distance_sq(w: float) -> float:
-            f = self.frame(w)
-            return (f.x_m - x_m) ** 2 + (f.y_m - y_m) ** 2
-
-        return min(candidates, key=distance_sq)
+        # Newton steps through frame() continue onto the tangent extensions, so a point behind
+        # the start or past the end lands there from the nearest end sample.
+        return project(self, x_m, y_m, float(self._w_tab[int(np.argmin(d2))]), iterations=8)
 
     def arc_length(self, w: float) -> float:
         if w < 0.0:

@@ -133,7 +133,13 @@ def test_measured_sideslip_feedforward_limit_cycles_under_mismatch() -> None:
     measured = _variant_of(
         "paper-straight-mismatch",
         {
-            "autopilot": {"guidance": {"sideslip_feedforward": "measured", "sideslip_filter_s": 0}},
+            "autopilot": {
+                "guidance": {
+                    "sideslip_feedforward": "measured",
+                    "sideslip_filter_s": 0,
+                    "sideslip_rate_feedforward": False,  # isolate the measured-angle loop
+                }
+            },
             "plant": {"scale": {"m22": 1.1}},
         },
     )

@@ -1,0 +1,785 @@
+"""ArduPilot Rover emulator core (boat frame, MANUAL mode), sans-I/O.
+
+Fed bytes and time, it produces bytes and exposes the actuator outputs. It never raises on
+input bytes. It reproduces, from the outside, the Rover behaviour the onboard code depends on.
+Sources (ArduPilot master unless noted):
+
+* ``GCS_MAVLINK::handle_rc_channels_override``: accepted only from the GCS system id
+  (``SYSID_MYGCS``/``MAV_GCS_SYSID``); ch1-8: UINT16_MAX = ignore, 0 = release back to RC;
+  ch9-18: 0 or UINT16_MAX = ignore, UINT16_MAX-1 = release. Each one counts as the GCS being
+  seen (``sysid_mygcs_seen``).
+* ``GCS_MAVLINK::handle_manual_control`` + ``GCS_MAVLINK_Rover::handle_manual_control_axes``:
+  GCS system id only, ``target`` must be our system id; steering from **y**, throttle from
+  **z**, each mapped as ``radio_min + (radio_max - radio_min) * (v + 1000) / 2000`` and used as
+  an RC override; INT16_MAX releases. Also counts as the GCS being seen.
+* ``RC_OVERRIDE_TIME`` (default 3 s): an override is dropped that long after it was last set;
+  negative = never, 0 = overrides disabled.
+* ``Rover::gcs_failsafe_check`` + ``Rover::failsafe_trigger`` (``FS_GCS_ENABLE``): never
+  before the GCS was first seen; the condition starts ``FS_GCS_TIMEOUT`` after the GCS was last
+  seen (HEARTBEAT, override or MANUAL_CONTROL from its system id), and the action fires
+  ``FS_TIMEOUT`` (1.5 s) later unless already in HOLD: RC overrides cleared, then
+  ``FS_ACTION`` (HOLD here). HOLD stays until a mode change, like the real vehicle.
+* ``GCS_MAVLINK::set_message_interval``: param3 != 0, unknown id or negative (other than -1)
+  is DENIED; 0 = default rate, -1 = stop; an interval faster than 80 % of ``SCHED_LOOP_RATE``
+  (Rover default 50 Hz, so above 40 Hz) is DENIED with a STATUSTEXT ("Increase
+  SCHED_LOOP_RATE"). Older firmware clamped instead; current firmware refuses. The reply is a
+  COMMAND_ACK addressed to the sender.
+* ``Mode::get_pilot_input``: with ``PILOT_STEER_TYPE=0`` steering is negated while the
+  throttle stick is negative. ``RC_Channel::pwm_to_angle_dz`` with Rover's default 30 us dead
+  zone (``Rover::init_rc_in``) turns PWM into integer control_in (+-4500 steering, +-100
+  throttle).
+* ``AP_MotorsUGV::output_skid_steering``: left = throttle + steering, right = throttle -
+  steering, with ``MOT_STR_THR_MIX`` scaling when ``|t| + |s| > 1`` (``MOT_THST_ASYM`` = 1);
+  ``get_scaled_throttle`` applies the inverse ``MOT_THST_EXPO`` curve. ``SRV_Channel``
+  turns the scaled outputs into PWM around SERVOn_TRIM.
+
+Not modelled: an RC receiver (without an override the sticks sit at trim), MOT_SLEWRATE and
+other actuator lag (the plant's actuator model owns those), the regular-steering reversal in
+``output_regular``, modes other than MANUAL and HOLD, parameters, missions, signing.
+
+Sensor values are put on the wire as a real flight controller would: float fields carry NaN
+and infinities unchanged; integer fields are converted like a Cortex-M ``VCVT`` (NaN -> 0,
+out of range saturates), since Rover's integer fields cannot hold NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Literal
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+UINT16_MAX = 65535
+INT16_MAX = 32767
+
+# Rover mode numbers (Rover/mode.h).
+MODE_MANUAL = 0
+MODE_HOLD = 4
+_KNOWN_MODES = (MODE_MANUAL, MODE_HOLD)
+
+# Messages this emulator can stream, in emission order within one tick.
+STREAM_IDS: Mapping[str, int] = MappingProxyType(
+    {
+        "HEARTBEAT": mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+        "SYS_STATUS": mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
+        "GPS_RAW_INT": mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
+        "ATTITUDE": mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+        "GLOBAL_POSITION_INT": mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        "SERVO_OUTPUT_RAW": mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    }
+)
+_ID_TO_STREAM = {msg_id: name for name, msg_id in STREAM_IDS.items()}
+
+_MAX_RX_BUFFER_BYTES = 4096
+_FLOAT32_MAX = 3.4028234663852886e38
+
+
+def _default_rates() -> Mapping[str, float]:
+    # As if SRn_* were 1 Hz on the companion port; the companion asks for what it needs.
+    return MappingProxyType(dict.fromkeys(STREAM_IDS, 1.0))
+
+
+@dataclass(frozen=True)
+class RcInputParams:
+    """RCn_MIN/TRIM/MAX/REVERSED/DZ of one RC input channel."""
+
+    min_us: int = 1100
+    trim_us: int = 1500
+    max_us: int = 1900
+    reversed: bool = False
+    dead_zone_us: int = 30
+
+
+@dataclass(frozen=True)
+class ServoParams:
+    """SERVOn_MIN/TRIM/MAX/REVERSED of one output."""
+
+    min_us: int = 1100
+    trim_us: int = 1500
+    max_us: int = 1900
+    reversed: bool = False
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    system_id: int = 1
+    component_id: int = 1
+    gcs_system_id: int = 255  # SYSID_MYGCS: overrides are taken from this system id only
+    frame: Literal["separate", "skid"] = "skid"
+    rc_override_timeout_s: float = 3.0  # RC_OVERRIDE_TIME; < 0 never, 0 disables overrides
+    gcs_failsafe_enabled: bool = True  # FS_GCS_ENABLE
+    gcs_failsafe_timeout_s: float = 5.0  # FS_GCS_TIMEOUT
+    failsafe_delay_s: float = 1.5  # FS_TIMEOUT: condition must last this long
+    failsafe_action: Literal["hold", "none"] = "hold"  # FS_ACTION
+    pilot_steer_type: Literal["default", "dir_unchanged"] = "default"  # PILOT_STEER_TYPE 0 / 3
+    steering_rc: RcInputParams = RcInputParams()  # RC1
+    throttle_rc: RcInputParams = RcInputParams()  # RC3
+    servo1: ServoParams = ServoParams()  # skid: ThrottleLeft, separate: GroundSteering
+    servo3: ServoParams = ServoParams()  # skid: ThrottleRight, separate: Throttle
+    steering_throttle_mix: float = 0.5  # MOT_STR_THR_MIX
+    thrust_expo: float = 0.0  # MOT_THST_EXPO
+    sched_loop_rate_hz: int = 50  # SCHED_LOOP_RATE
+    default_rates_hz: Mapping[str, float] = field(default_factory=_default_rates)
+    armed: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("system_id", "gcs_system_id"):
+            value = getattr(self, name)
+            if not 1 <= value <= 255:
+                raise ValueError(f"EmulatorConfig.{name} must be in 1..255, got {value}")
+        if not 0 <= self.component_id <= 255:
+            raise ValueError(
+                f"EmulatorConfig.component_id must be in 0..255, got {self.component_id}"
+            )
+        if self.frame not in ("separate", "skid"):
+            raise ValueError(
+                f"EmulatorConfig.frame must be 'separate' or 'skid', got {self.frame!r}"
+            )
+        for name in ("gcs_failsafe_timeout_s", "failsafe_delay_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"EmulatorConfig.{name} must be finite and >= 0, got {value}")
+        if not math.isfinite(self.rc_override_timeout_s):
+            raise ValueError("EmulatorConfig.rc_override_timeout_s must be finite")
+        if not 0.0 <= self.steering_throttle_mix <= 1.0:
+            raise ValueError("EmulatorConfig.steering_throttle_mix must be in [0, 1]")
+        if not -1.0 <= self.thrust_expo <= 1.0:
+            raise ValueError("EmulatorConfig.thrust_expo must be in [-1, 1]")
+        if self.sched_loop_rate_hz <= 0:
+            raise ValueError("EmulatorConfig.sched_loop_rate_hz must be > 0")
+        for name, hz in self.default_rates_hz.items():
+            if name not in STREAM_IDS or not (math.isfinite(hz) and hz >= 0.0):
+                raise ValueError(f"EmulatorConfig.default_rates_hz: bad entry {name}={hz}")
+
+
+@dataclass(frozen=True)
+class SensorSnapshot:
+    """What the flight controller's sensors and EKF report at one instant (SI units).
+
+    NaN or infinite values emulate a broken sensor; they go on the wire as a real flight
+    controller would send them (see module docstring).
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = 0.0
+    vn_mps: float = 0.0
+    ve_mps: float = 0.0
+    vd_mps: float = 0.0
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    rollspeed_rad_s: float = 0.0
+    pitchspeed_rad_s: float = 0.0
+    yawspeed_rad_s: float = 0.0
+    fix_type: int = 3  # GPS_FIX_TYPE_3D_FIX
+    satellites: int = 12
+    hdop: float | None = 0.8  # GPS_RAW_INT.eph is HDOP * 100, not metres
+    h_acc_m: float | None = 0.5
+    gps_time_usec: int = 0  # 0: time since boot
+    cog_rad: float | None = None  # None: from the velocity
+    ground_speed_mps: float | None = None  # None: from the velocity
+    battery_voltage_v: float | None = 12.6
+
+
+@dataclass(frozen=True)
+class ActuatorOutputs:
+    """Motor commands after override timeout, failsafe, pilot-input rules and the mixer.
+
+    ``throttle`` and ``steering`` are what the mixer received, in [-1, 1]. ``left`` and
+    ``right`` are the skid motor outputs in [-1, 1] after MOT_THST_EXPO; for the ``separate``
+    frame both equal the throttle output. ``servo_us`` holds SERVO1..SERVO16 (0 = unused).
+    """
+
+    throttle: float
+    steering: float
+    left: float
+    right: float
+    servo_us: tuple[int, ...]
+    mode: int
+    override_active: bool
+    gcs_failsafe: bool
+
+
+class _ByteSink:
+    """File-like target for pymavlink's encoder."""
+
+    def __init__(self) -> None:
+        self.data = bytearray()
+
+    def write(self, buf: bytes) -> None:
+        self.data += buf
+
+
+def _clip(value: float, low: float, high: float) -> float:
+    return low if value < low else high if value > high else value
+
+
+def _c_int(value: float, low: int, high: int) -> int:
+    """float -> integer field like a Cortex-M VCVT: NaN -> 0, saturating, truncating."""
+    if math.isnan(value):
+        return 0
+    if value >= high:
+        return high
+    if value <= low:
+        return low
+    return int(value)
+
+
+def _f32(value: float) -> float:
+    """Keep NaN/inf; map finite values beyond float32 to inf so struct.pack cannot fail."""
+    if math.isfinite(value) and abs(value) > _FLOAT32_MAX:
+        return math.copysign(math.inf, value)
+    return value
+
+
+def _us(t_s: float) -> int:
+    return round(t_s * 1e6) if math.isfinite(t_s) else 0
+
+
+def _trunc_div(a: int, b: int) -> int:
+    """C integer division (truncates toward zero)."""
+    q = abs(a) // abs(b)
+    return q if (a >= 0) == (b > 0) else -q
+
+
+def _pwm_to_angle_dz(pwm: int, rc: RcInputParams, high_in: int) -> int:
+    """RC_Channel::pwm_to_angle_dz_trim: integer control_in in [-high_in, high_in]."""
+    r_in = int(_clip(pwm, rc.min_us, rc.max_us))
+    trim_high = rc.trim_us + rc.dead_zone_us
+    trim_low = rc.trim_us - rc.dead_zone_us
+    reverse_mul = -1 if rc.reversed else 1
+    if r_in > trim_high and rc.max_us != trim_high:
+        return reverse_mul * _trunc_div(high_in * (r_in - trim_high), rc.max_us - trim_high)
+    if r_in < trim_low and trim_low != rc.min_us:
+        return reverse_mul * _trunc_div(high_in * (r_in - trim_low), trim_low - rc.min_us)
+    return 0
+
+
+def _pwm_from_angle(scaled: float, servo: ServoParams, high_out: float) -> int:
+    """SRV_Channel::pwm_from_angle (result truncated to an integer like uint16_t)."""
+    if servo.reversed:
+        scaled = -scaled
+    if scaled > 0.0:
+        return int(servo.trim_us + scaled * (servo.max_us - servo.trim_us) / high_out)
+    return int(servo.trim_us - (-scaled) * (servo.trim_us - servo.min_us) / high_out)
+
+
+class FlightControllerEmulator:
+    """Sans-I/O Rover: :meth:`receive` bytes, :meth:`tick` for telemetry bytes,
+    :meth:`outputs` for what the motors get. Time is always passed in."""
+
+    def __init__(self, cfg: EmulatorConfig, boot_time_s: float = 0.0) -> None:
+        self.cfg = cfg
+        self.counters: dict[str, int] = {}
+        self.muted = False
+        self._reset(boot_time_s)
+
+    # ---- lifecycle -------------------------------------------------------------------------
+
+    def _reset(self, boot_time_s: float) -> None:
+        self._boot_time_s = boot_time_s
+        self._sink = _ByteSink()
+        self._mav: Any = mavlink2.MAVLink(
+            self._sink, srcSystem=self.cfg.system_id, srcComponent=self.cfg.component_id
+        )
+        self._decoder: Any = mavlink2.MAVLink(None)
+        self._rx_buf = bytearray()
+        self._statustext_id = 0
+        self._override_us = [0] * 18
+        self._override_time_s = [0.0] * 18
+        self._gcs_last_seen_s: float | None = None
+        self._failsafe_start_s: float | None = None
+        self._failsafe_triggered = False
+        self._mode = MODE_MANUAL
+        # Integer microseconds, like ArduPilot's integer ms, so rates are exact over time.
+        self._interval_us: dict[str, int | None] = {}
+        self._next_due_us: dict[str, int] = {}
+        for name in STREAM_IDS:
+            hz = self.cfg.default_rates_hz.get(name, 0.0)
+            self._interval_us[name] = round(1e6 / hz) if hz > 0.0 else None
+            self._next_due_us[name] = _us(boot_time_s)
+
+    def reboot(self, now_s: float) -> None:
+        """Power-cycle: streams back to defaults, overrides and failsafe state gone."""
+        self._reset(now_s)
+        self._count("reboots")
+
+    # ---- public state ----------------------------------------------------------------------
+
+    @property
+    def mode(self) -> int:
+        return self._mode
+
+    def stream_interval_s(self, name: str) -> float | None:
+        interval_us = self._interval_us.get(name)
+        return None if interval_us is None else interval_us / 1e6
+
+    def gcs_failsafe_active(self, now_s: float) -> bool:
+        self._update(now_s)
+        return self._failsafe_triggered
+
+    # ---- input -----------------------------------------------------------------------------
+
+    def receive(self, data: bytes, now_s: float) -> None:
+        """Feed raw bytes from the companion. Never raises."""
+        try:
+            self._count("rx_bytes", len(data))
+            self._rx_buf += data
+            for msg in self._frames():
+                try:
+                    self._handle(msg, now_s)
+                except Exception:
+                    self._count("rx_handler_error")
+            if len(self._rx_buf) > _MAX_RX_BUFFER_BYTES:
+                self._count("rx_overflow_bytes", len(self._rx_buf))
+                self._rx_buf.clear()
+        except Exception:
+            self._count("rx_internal_error")
+            self._rx_buf = bytearray()
+
+    def _frames(self) -> Iterator[Any]:
+        """Frames from the receive buffer, resynchronising one byte after any bad frame.
+
+        pymavlink's own parser skips a whole claimed length after a bad frame, which lets one
+        stray start byte swallow the frames behind it; rescanning from the next byte does not.
+        """
+        buf = self._rx_buf
+        i = 0
+        try:
+            while True:
+                n = len(buf)
+                starts = [k for k in (buf.find(0xFD, i), buf.find(0xFE, i)) if k >= 0]
+                if not starts:
+                    self._count("rx_garbage_bytes", n - i)
+                    i = n
+                    return
+                j = min(starts)
+                if j > i:
+                    self._count("rx_garbage_bytes", j - i)
+                i = j
+                if buf[i] == 0xFD:
+                    if n - i < 3:
+                        return
+                    incompat = buf[i + 2]
+                    if incompat & ~mavlink2.MAVLINK_IFLAG_SIGNED:
+                        self._count("rx_bad_frame")
+                        i += 1
+                        continue
+                    total = (
+                        12 + buf[i + 1] + (13 if incompat & mavlink2.MAVLINK_IFLAG_SIGNED else 0)
+                    )
+                else:
+                    if n - i < 2:
+                        return
+                    total = 8 + buf[i + 1]
+                if n - i < total:
+                    return
+                try:
+                    msg = self._decoder.decode(bytearray(buf[i : i + total]))
+                except Exception:
+                    self._count("rx_bad_frame")
+                    i += 1
+                    continue
+                if isinstance(msg, mavlink2.MAVLink_unknown):
+                    # No CRC_EXTRA to check it by: maybe garbage, so do not trust its length.
+                    self._count("rx_unknown")
+                    i += 1
+                    continue
+                i += total
+                self._count("rx_frames")
+                yield msg
+        finally:
+            del buf[:i]
+
+    def _handle(self, msg: Any, now_s: float) -> None:
+        self._update(now_s)
+        mtype = msg.get_type()
+        src_sys = msg.get_srcSystem()
+        target = getattr(msg, "target_system", None)
+        if (
+            target is not None
+            and mtype != "MANUAL_CONTROL"
+            and target not in (0, self.cfg.system_id)
+        ):
+            self._count("rx_not_for_us")
+            return
+        if mtype == "HEARTBEAT":
+            if src_sys == self.cfg.gcs_system_id:
+                self._gcs_seen(now_s)
+        elif mtype == "RC_CHANNELS_OVERRIDE":
+            self._handle_rc_override(msg, now_s)
+        elif mtype == "MANUAL_CONTROL":
+            self._handle_manual_control(msg, now_s)
+        elif mtype in ("COMMAND_LONG", "COMMAND_INT"):
+            result = self._handle_command(msg, now_s)
+            self._send(
+                self._mav.command_ack_encode(
+                    msg.command, result, 0, 0, src_sys, msg.get_srcComponent()
+                )
+            )
+        elif mtype == "SET_MODE":
+            result = self._set_mode(msg.base_mode, msg.custom_mode)
+            self._send(
+                self._mav.command_ack_encode(
+                    mavlink2.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, src_sys, msg.get_srcComponent()
+                )
+            )
+        else:
+            self._count(f"rx_ignored_{mtype}")
+            return
+        self._count(f"rx_{mtype}")
+
+    def _gcs_seen(self, now_s: float) -> None:
+        self._gcs_last_seen_s = now_s
+
+    def _set_override(self, index: int, value_us: int, now_s: float) -> None:
+        if self.cfg.rc_override_timeout_s == 0.0:
+            return  # RC_OVERRIDE_TIME = 0 disables overrides
+        self._override_us[index] = value_us
+        self._override_time_s[index] = now_s
+
+    def _handle_rc_override(self, msg: Any, now_s: float) -> None:
+        if msg.get_srcSystem() != self.cfg.gcs_system_id:
+            self._count("rc_override_wrong_sysid")
+            return
+        values = [getattr(msg, f"chan{k}_raw", 0) for k in range(1, 19)]
+        for i, value in enumerate(values):
+            if i < 8:
+                if value != UINT16_MAX:
+                    self._set_override(i, value, now_s)
+            elif value not in (0, UINT16_MAX):
+                self._set_override(i, 0 if value == UINT16_MAX - 1 else value, now_s)
+        self._gcs_seen(now_s)
+
+    def _handle_manual_control(self, msg: Any, now_s: float) -> None:
+        if msg.get_srcSystem() != self.cfg.gcs_system_id:
+            self._count("manual_control_wrong_sysid")
+            return
+        if msg.target != self.cfg.system_id:
+            self._count("manual_control_not_for_us")
+            return
+        for index, value, rc in (
+            (0, msg.y, self.cfg.steering_rc),
+            (2, msg.z, self.cfg.throttle_rc),
+        ):
+            override = 0
+            if value != INT16_MAX:
+                # GCS_MAVLINK::manual_override, int16 result truncated toward zero.
+                override = rc.min_us + _trunc_div((rc.max_us - rc.min_us) * (value + 1000), 2000)
+            self._set_override(index, override, now_s)
+        self._gcs_seen(now_s)
+
+    def _handle_command(self, msg: Any, now_s: float) -> int:
+        command = msg.command
+        if command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_message_interval(msg.param1, msg.param2, msg.param3, now_s)
+        if command == mavlink2.MAV_CMD_DO_SET_MODE:
+            if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)):
+                return int(mavlink2.MAV_RESULT_DENIED)
+            return self._set_mode(int(msg.param1), int(msg.param2))
+        return int(mavlink2.MAV_RESULT_UNSUPPORTED)
+
+    def _set_mode(self, base_mode: int, custom_mode: int) -> int:
+        if not base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return int(mavlink2.MAV_RESULT_UNSUPPORTED)
+        if custom_mode not in _KNOWN_MODES:
+            return int(mavlink2.MAV_RESULT_FAILED)
+        self._mode = custom_mode
+        return int(mavlink2.MAV_RESULT_ACCEPTED)
+
+    def _set_message_interval(self, p1: float, p2: float, p3: float, now_s: float) -> int:
+        denied = int(mavlink2.MAV_RESULT_DENIED)
+        if not (math.isfinite(p1) and math.isfinite(p2)) or p3 != 0.0:
+            return denied
+        msg_id = int(p1)
+        interval_us = _c_int(p2, -(2**31), 2**31 - 1)
+        name = _ID_TO_STREAM.get(msg_id)
+        if name is None:
+            return denied
+        if interval_us == 0:
+            hz = self.cfg.default_rates_hz.get(name, 0.0)
+            interval_ms = int(1000.0 / hz) if hz > 0.0 else 0
+        elif interval_us == -1:
+            interval_ms = 0
+        elif interval_us < 0:
+            return denied
+        elif interval_us < 1000:
+            interval_ms = 1
+        elif interval_us > 60_000_000:
+            interval_ms = 60_000
+        else:
+            interval_ms = interval_us // 1000
+        loop_period_us = 1_000_000 // self.cfg.sched_loop_rate_hz
+        if interval_ms != 0 and interval_ms * 800 < loop_period_us:
+            self._statustext(
+                mavlink2.MAV_SEVERITY_INFO,
+                f"Requested rate for message ID {msg_id} too fast. Increase SCHED_LOOP_RATE",
+            )
+            return denied
+        self._interval_us[name] = interval_ms * 1000 if interval_ms else None
+        self._next_due_us[name] = _us(now_s) + interval_ms * 1000
+        return int(mavlink2.MAV_RESULT_ACCEPTED)
+
+    # ---- state machine ---------------------------------------------------------------------
+
+    def _update(self, now_s: float) -> None:
+        cfg = self.cfg
+        seen = self._gcs_last_seen_s
+        if (
+            cfg.gcs_failsafe_enabled
+            and seen is not None
+            and now_s - seen >= cfg.gcs_failsafe_timeout_s
+        ):
+            if self._failsafe_start_s is None:
+                self._failsafe_start_s = seen + cfg.gcs_failsafe_timeout_s
+            if (
+                not self._failsafe_triggered
+                and now_s - self._failsafe_start_s > cfg.failsafe_delay_s
+                and self._mode != MODE_HOLD
+            ):
+                self._failsafe_triggered = True
+                self._override_us = [0] * 18
+                if cfg.failsafe_action == "hold":
+                    self._mode = MODE_HOLD
+                self._statustext(mavlink2.MAV_SEVERITY_WARNING, "GCS Failsafe")
+                self._count("gcs_failsafe_triggered")
+        elif self._failsafe_start_s is not None:
+            if self._failsafe_triggered:
+                self._statustext(mavlink2.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
+            self._failsafe_start_s = None
+            self._failsafe_triggered = False
+
+    def _override(self, index: int, now_s: float) -> int | None:
+        value = self._override_us[index]
+        if value == 0:
+            return None
+        timeout_s = self.cfg.rc_override_timeout_s
+        if timeout_s > 0.0 and now_s - self._override_time_s[index] >= timeout_s:
+            return None
+        return value
+
+    def outputs(self, now_s: float) -> ActuatorOutputs:
+        self._update(now_s)
+        cfg = self.cfg
+        steer_ov = self._override(0, now_s)
+        thr_ov = self._override(2, now_s)
+        # No RC receiver in the loop: without an override a stick rests at trim.
+        steer_pwm = steer_ov if steer_ov is not None else cfg.steering_rc.trim_us
+        thr_pwm = thr_ov if thr_ov is not None else cfg.throttle_rc.trim_us
+        throttle = _pwm_to_angle_dz(thr_pwm, cfg.throttle_rc, 100) / 100.0
+        steering = _pwm_to_angle_dz(steer_pwm, cfg.steering_rc, 4500) / 4500.0
+        if cfg.pilot_steer_type == "default" and throttle < 0.0:
+            steering = -steering
+        if self._mode == MODE_HOLD or not cfg.armed:
+            throttle, steering = 0.0, 0.0
+        servo = [0] * 16
+        if cfg.frame == "skid":
+            left, right = self._skid_mix(throttle, steering)
+            left, right = self._scaled(left), self._scaled(right)
+            servo[0] = _pwm_from_angle(left * 1000.0, cfg.servo1, 1000.0)
+            servo[2] = _pwm_from_angle(right * 1000.0, cfg.servo3, 1000.0)
+        else:
+            left = right = self._scaled(throttle)
+            servo[0] = _pwm_from_angle(steering * 4500.0, cfg.servo1, 4500.0)
+            servo[2] = _pwm_from_angle(left * 100.0, cfg.servo3, 100.0)
+        if not cfg.armed:
+            servo[0], servo[2] = cfg.servo1.trim_us, cfg.servo3.trim_us
+        return ActuatorOutputs(
+            throttle=throttle,
+            steering=steering,
+            left=left,
+            right=right,
+            servo_us=tuple(servo),
+            mode=self._mode,
+            override_active=steer_ov is not None or thr_ov is not None,
+            gcs_failsafe=self._failsafe_triggered,
+        )
+
+    def _skid_mix(self, throttle: float, steering: float) -> tuple[float, float]:
+        """AP_MotorsUGV::output_skid_steering with MOT_THST_ASYM = 1."""
+        saturation = abs(throttle) + abs(steering)
+        if saturation > 1.0:
+            mix = _clip(self.cfg.steering_throttle_mix, 0.0, 1.0)
+            fair = 1.0 / saturation
+            if mix >= 0.5:
+                steering *= fair + (1.0 - fair) * (mix - 0.5) / 0.5
+                throttle = 1.0 - abs(steering) if throttle >= 0.0 else abs(steering) - 1.0
+            else:
+                throttle *= fair + (1.0 - fair) * (0.5 - mix) / 0.5
+                sign = 1.0 if steering > 0.0 else -1.0
+                steering = (1.0 - abs(throttle)) * sign
+        return _clip(throttle + steering, -1.0, 1.0), _clip(throttle - steering, -1.0, 1.0)
+
+    def _scaled(self, out: float) -> float:
+        """AP_MotorsUGV::get_scaled_throttle (MOT_THR_MIN = 0) on a [-1, 1] output."""
+        e = self.cfg.thrust_expo
+        if out == 0.0 or e == 0.0 or not -1.0 <= e <= 1.0:
+            return out
+        mag = min(abs(out), 1.0)
+        value = ((e - 1.0) + math.sqrt((1.0 - e) ** 2 + 4.0 * e * mag)) / (2.0 * e)
+        return math.copysign(value, out)
+
+    # ---- output ----------------------------------------------------------------------------
+
+    def _count(self, key: str, n: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    def _send(self, msg: Any) -> None:
+        self._mav.send(msg)
+
+    def _statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT, chunked over 50-byte pieces (MAVLink 2 id/chunk_seq) like ArduPilot."""
+        raw = text.encode("ascii", "replace")
+        chunks = [raw[k : k + 50] for k in range(0, len(raw), 50)] or [b""]
+        if len(chunks) > 1 and len(chunks[-1]) == 50:
+            chunks.append(b"")  # a NUL marks the last chunk
+        text_id = 0
+        if len(chunks) > 1:
+            self._statustext_id = self._statustext_id % UINT16_MAX + 1
+            text_id = self._statustext_id
+        for seq, chunk in enumerate(chunks):
+            self._send(self._mav.statustext_encode(severity, chunk, text_id, seq))
+
+    def _boot_ms(self, now_s: float) -> int:
+        return _c_int((now_s - self._boot_time_s) * 1000.0, 0, 2**32 - 1)
+
+    def tick(self, now_s: float, sensors: SensorSnapshot) -> bytes:
+        """Bytes due at ``now_s``: queued replies plus telemetry at the stream rates."""
+        self._update(now_s)
+        now_us = _us(now_s)
+        for name in STREAM_IDS:
+            interval_us = self._interval_us[name]
+            if interval_us is None or now_us < self._next_due_us[name]:
+                continue
+            next_due_us = self._next_due_us[name] + interval_us
+            # Never burst to catch up after a gap in ticks.
+            self._next_due_us[name] = next_due_us if next_due_us > now_us else now_us + interval_us
+            try:
+                self._send(self._encode(name, now_s, sensors))
+                self._count(f"tx_{name}")
+            except Exception:
+                self._count(f"tx_encode_error_{name}")
+        data = bytes(self._sink.data)
+        self._sink.data.clear()
+        if self.muted:
+            self._count("tx_muted_bytes", len(data))
+            return b""
+        return data
+
+    def _encode(self, name: str, now_s: float, s: SensorSnapshot) -> Any:
+        mav = self._mav
+        boot_ms = self._boot_ms(now_s)
+        if name == "HEARTBEAT":
+            base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            if self._mode == MODE_MANUAL:
+                base_mode |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            if self.cfg.armed:
+                base_mode |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+            if self._failsafe_triggered:
+                status = mavlink2.MAV_STATE_CRITICAL
+            elif self._mode == MODE_HOLD:
+                status = mavlink2.MAV_STATE_STANDBY
+            else:
+                status = mavlink2.MAV_STATE_ACTIVE
+            return mav.heartbeat_encode(
+                mavlink2.MAV_TYPE_SURFACE_BOAT,
+                mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                base_mode,
+                self._mode,
+                status,
+            )
+        lat = _c_int(
+            round(s.lat_deg * 1e7) if math.isfinite(s.lat_deg) else s.lat_deg, -(2**31), 2**31 - 1
+        )
+        lon = _c_int(
+            round(s.lon_deg * 1e7) if math.isfinite(s.lon_deg) else s.lon_deg, -(2**31), 2**31 - 1
+        )
+        alt_mm = _c_int(s.alt_m * 1000.0, -(2**31), 2**31 - 1)
+        if name == "GLOBAL_POSITION_INT":
+            hdg = UINT16_MAX
+            if math.isfinite(s.yaw_rad):
+                hdg = _c_int(math.degrees(s.yaw_rad) % 360.0 * 100.0, 0, 35999)
+            return mav.global_position_int_encode(
+                boot_ms,
+                lat,
+                lon,
+                alt_mm,
+                alt_mm,
+                _c_int(s.vn_mps * 100.0, -32768, 32767),
+                _c_int(s.ve_mps * 100.0, -32768, 32767),
+                _c_int(s.vd_mps * 100.0, -32768, 32767),
+                hdg,
+            )
+        if name == "ATTITUDE":
+            return mav.attitude_encode(
+                boot_ms,
+                _f32(s.roll_rad),
+                _f32(s.pitch_rad),
+                _f32(s.yaw_rad),
+                _f32(s.rollspeed_rad_s),
+                _f32(s.pitchspeed_rad_s),
+                _f32(s.yawspeed_rad_s),
+            )
+        if name == "GPS_RAW_INT":
+            speed = (
+                s.ground_speed_mps
+                if s.ground_speed_mps is not None
+                else math.hypot(s.vn_mps, s.ve_mps)
+            )
+            cog = s.cog_rad if s.cog_rad is not None else math.atan2(s.ve_mps, s.vn_mps)
+            cog_cdeg = UINT16_MAX
+            if math.isfinite(cog):
+                cog_cdeg = _c_int(math.degrees(cog) % 360.0 * 100.0, 0, 35999)
+            time_usec = s.gps_time_usec or _c_int((now_s - self._boot_time_s) * 1e6, 0, 2**63 - 1)
+            return mav.gps_raw_int_encode(
+                time_usec,
+                int(_clip(s.fix_type, 0, 255)),
+                lat,
+                lon,
+                alt_mm,
+                UINT16_MAX if s.hdop is None else _c_int(s.hdop * 100.0, 0, UINT16_MAX),
+                UINT16_MAX,
+                _c_int(speed * 100.0, 0, UINT16_MAX),
+                cog_cdeg,
+                int(_clip(s.satellites, 0, 255)),
+                alt_mm,
+                0 if s.h_acc_m is None else _c_int(s.h_acc_m * 1000.0, 0, 2**32 - 1),
+                0,
+                0,
+                0,
+                0,
+            )
+        if name == "SERVO_OUTPUT_RAW":
+            servo = self.outputs(now_s).servo_us
+            return mav.servo_output_raw_encode(
+                _c_int((now_s - self._boot_time_s) * 1e6 % 2**32, 0, 2**32 - 1), 0, *servo
+            )
+        if name == "SYS_STATUS":
+            sensors = (
+                mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+                | mavlink2.MAV_SYS_STATUS_AHRS
+            )
+            health = sensors if s.fix_type >= 3 else sensors & ~mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+            voltage = s.battery_voltage_v
+            return mav.sys_status_encode(
+                sensors,
+                sensors,
+                health,
+                150,
+                UINT16_MAX if voltage is None else _c_int(voltage * 1000.0, 0, UINT16_MAX - 1),
+                -1,
+                -1,
+                0,
+                _c_int(float(self.counters.get("rx_bad_frame", 0)), 0, UINT16_MAX),
+                0,
+                0,
+                0,
+                0,
+            )
+        raise ValueError(f"not a stream: {name}")
