@@ -366,7 +366,9 @@ class LinkConfig:
     command_rate_hz: float = (
         10.0  # the service's send_command rate; Rover's RC_OVERRIDE_TIME is 3 s
     )
-    heartbeat_timeout_s: float = 1.0
+    # > 2 heartbeat periods: one lost 1 Hz heartbeat must not look like a dead FC. Telemetry
+    # silence (FailsafeConfig.link_timeout_s, 1 s) is the fast link-loss detector.
+    heartbeat_timeout_s: float = 2.5
     telemetry_rates_hz: Mapping[str, float] = field(default_factory=_default_rates)
     steering_channel: PwmChannel = field(default_factory=PwmChannel)  # RC1
     throttle_channel: PwmChannel = field(default_factory=PwmChannel)  # RC3
@@ -378,7 +380,7 @@ class LinkConfig:
 
     def __post_init__(self) -> None:
         def fail(key: str, reason: str) -> None:
-            raise ValueError(f"LinkConfig.{key}: {reason}")
+            raise ValueError(f"{key}: {reason}")
 
         if not self.device:
             fail("device", "must not be empty")

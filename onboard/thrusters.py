@@ -68,10 +68,10 @@ class ThrusterConfig:
     def __post_init__(self) -> None:
         def positive(name: str, value: float) -> None:
             if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"ThrusterConfig.{name} must be finite and > 0, got {value!r}")
+                raise ValueError(f"{name}: must be finite and > 0, got {value!r}")
 
         if self.kind not in ("separate", "skid"):
-            raise ValueError(f"ThrusterConfig.kind must be 'separate' or 'skid', got {self.kind!r}")
+            raise ValueError(f"kind: must be 'separate' or 'skid', got {self.kind!r}")
         positive("max_forward_thrust_n", self.max_forward_thrust_n)
         positive("max_reverse_thrust_n", self.max_reverse_thrust_n)
         if self.kind == "separate":
@@ -79,14 +79,10 @@ class ThrusterConfig:
         else:
             positive("lever_arm_m", self.lever_arm_m)
         if not (math.isfinite(self.thrust_expo) and 0.0 <= self.thrust_expo <= 1.0):
-            raise ValueError(
-                f"ThrusterConfig.thrust_expo must be in [0, 1], got {self.thrust_expo!r}"
-            )
+            raise ValueError(f"thrust_expo: must be in [0, 1], got {self.thrust_expo!r}")
         mix = self.fc_steering_throttle_mix
         if not (math.isfinite(mix) and 0.0 <= mix <= 1.0):
-            raise ValueError(
-                f"ThrusterConfig.fc_steering_throttle_mix must be in [0, 1], got {mix!r}"
-            )
+            raise ValueError(f"fc_steering_throttle_mix: must be in [0, 1], got {mix!r}")
 
 
 @dataclass(frozen=True)
@@ -103,14 +99,12 @@ class PwmChannel:
     def __post_init__(self) -> None:
         if not (800 <= self.min_us < self.trim_us < self.max_us <= 2200):
             raise ValueError(
-                f"PwmChannel needs 800 <= min_us < trim_us < max_us <= 2200, got "
+                f"trim_us: need 800 <= min_us < trim_us < max_us <= 2200, got "
                 f"min={self.min_us} trim={self.trim_us} max={self.max_us}"
             )
         span_us = min(self.trim_us - self.min_us, self.max_us - self.trim_us)
         if not (0 <= self.dead_zone_us < span_us):
-            raise ValueError(
-                f"PwmChannel.dead_zone_us must be in [0, {span_us}), got {self.dead_zone_us}"
-            )
+            raise ValueError(f"dead_zone_us: must be in [0, {span_us}), got {self.dead_zone_us}")
 
 
 def _finite_or_zero(value: float) -> float:
