@@ -1,0 +1,93 @@
+"""`usv-onboard --config ship1.yaml [--check]`: the autopilot service on a companion computer."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import threading
+
+import yaml
+
+from onboard.clock import Clock, MonotonicClock, SharedClock
+from onboard.config import ResolvedShip, load_ship
+from onboard.path import build_path
+from onboard.schema import ConfigError, to_plain
+from onboard.vessel import VesselModel
+
+
+def check_report(ship: ResolvedShip) -> list[str]:
+    """The resolved configuration and the start-up checks, without touching any hardware."""
+    cfg = ship.config
+    vessel = VesselModel(ship.vessel)
+    path = build_path(ship.path)
+    lim = ship.autopilot.control.limits
+    lines = [
+        f"config      {ship.source}",
+        f"boat        {cfg.boat_id}",
+        f"vessel      {ship.vessel.name}: eps {vessel.eps_m:+.4f} m, g_r {vessel.g_r:.5f}, "
+        f"thrust lag {ship.vessel.thrust_lag_s:.3f} s",
+        f"datum       {cfg.datum.lat0_deg:.7f} N {cfg.datum.lon0_deg:.7f} E",
+        f"path        {len(ship.path.waypoints)} waypoints, {path.arc_length(path.w_end):.1f} m, "
+        f"min radius {path.min_radius_m:.1f} m",
+        f"mission     u_d {cfg.mission.speed_mps:.2f} m/s",
+        f"thrusters   {cfg.thrusters.kind}: T_u in [{-(lim.max_reverse_surge_force_n or 0):.1f}, "
+        f"{lim.max_surge_force_n or math.inf:.1f}] N, "
+        f"|T_r| <= {lim.max_yaw_moment_nm or math.inf:.1f} N m",
+        f"link        {cfg.link.device} @ {cfg.link.baud} baud, sysid {cfg.link.source_system}, "
+        f"{cfg.link.command} at {cfg.link.command_rate_hz:.0f} Hz",
+        f"loop        {cfg.loop.rate_hz:.0f} Hz, clock {cfg.clock.source}",
+        f"records     {ship.records_dir}",
+    ]
+    budget_r = (
+        ship.autopilot.control.reference_model.eta * vessel.g_r * (lim.max_yaw_moment_nm or 0.0)
+    )
+    c = abs(vessel.steady_turn_coefficient(cfg.mission.speed_mps))
+    if c > 0 and budget_r > 0:
+        lines.append(
+            f"turning     at u_d the torque budget sustains {min(budget_r / c, 1.0):.3f} rad/s "
+            f"(radius {cfg.mission.speed_mps / min(budget_r / c, 1.0):.1f} m)"
+        )
+    lines.append("resolved configuration:")
+    lines += ["  " + line for line in yaml.safe_dump(to_plain(cfg), sort_keys=False).splitlines()]
+    lines.append("checks      OK")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="usv-onboard", description=__doc__)
+    parser.add_argument("--config", required=True, help="ship file (e.g. /etc/usv/ship1.yaml)")
+    parser.add_argument(
+        "--check", action="store_true", help="validate and print the resolved configuration"
+    )
+    parser.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING")
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        ship = load_ship(args.config)
+    except ConfigError as exc:
+        print(f"usv-onboard: config error: {exc}", file=sys.stderr)
+        return 2
+    if args.check:
+        print("\n".join(check_report(ship)))
+        return 0
+
+    from onboard.service import install_signal_handlers, run
+
+    stop = threading.Event()
+    install_signal_handlers(stop)
+    clock: Clock = (
+        SharedClock(ship.config.clock.path)
+        if ship.config.clock.source == "rig"
+        else MonotonicClock()
+    )
+    return run(ship, clock, stop)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

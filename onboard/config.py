@@ -1,0 +1,155 @@
+"""The ship file `usv-onboard --config ship1.yaml` reads, and what it resolves to.
+
+Every key is a field of a frozen dataclass below or of the module that owns it (guidance,
+control, estimator, link, thrusters, failsafe); `onboard.schema` turns the YAML into them and
+reports any error as `file: key: reason` before any I/O happens. Relative paths in the file (the
+vessel file, the record directory) are relative to the file itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from onboard.autopilot import AutopilotConfig
+from onboard.control import LimitsConfig
+from onboard.estimator import EstimatorConfig
+from onboard.geo import GeoDatum, LocalFrame
+from onboard.mavlink_link import LinkConfig
+from onboard.path import PathSpec
+from onboard.schema import ConfigError, build, load_yaml_file, num
+from onboard.supervisor import FailsafeConfig
+from onboard.thrusters import ThrusterConfig, achievable_limits
+from onboard.vessel import VesselParams
+
+
+@dataclass(frozen=True)
+class PathConfig:
+    """The path to follow: local NED waypoints [north_m, east_m] about the datum, or geodetic
+    waypoints [lat_deg, lon_deg]; exactly one of the two."""
+
+    waypoints: tuple[tuple[float, float], ...] = ()
+    geodetic_waypoints: tuple[tuple[float, float], ...] = ()
+    kind: Literal["auto", "line", "spline"] = "auto"
+
+    def __post_init__(self) -> None:
+        if bool(self.waypoints) == bool(self.geodetic_waypoints):
+            raise ValueError("waypoints: give exactly one of waypoints or geodetic_waypoints")
+        for lat, lon in self.geodetic_waypoints:
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                raise ValueError(f"geodetic_waypoints: ({lat}, {lon}) is not a latitude/longitude")
+
+    def spec(self, frame: LocalFrame) -> PathSpec:
+        points = self.waypoints or tuple(frame.to_ned(a, b) for a, b in self.geodetic_waypoints)
+        return PathSpec(points, self.kind)
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    speed_mps: float = num(gt=0.0, max=30.0, unit="m/s")  # u_d: relative surge to hold
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float = num(default=20.0, min=10.0, max=50.0, unit="Hz")
+    status_rate_hz: float = num(default=2.0, min=0.1, max=10.0, unit="Hz")  # NAMED_VALUE_FLOAT
+    heading_report_rate_hz: float = num(default=5.0, min=0.0, max=20.0, unit="Hz")  # psi_d
+
+
+@dataclass(frozen=True)
+class ClockConfig:
+    """`monotonic` at sea; `rig` on the bench: the emulator's shared clock file at `path`."""
+
+    source: Literal["monotonic", "rig"] = "monotonic"
+    path: str = ""
+
+    def __post_init__(self) -> None:
+        if self.source == "rig" and not self.path:
+            raise ValueError("path: a rig clock needs the path of the rig's clock file")
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    """Run records: the raw MAVLink traffic (.tlog) and a CSV of state, references and commands."""
+
+    dir: str = "records"
+    tlog: bool = True
+    csv: bool = True
+    flush_interval_s: float = num(default=0.5, gt=0.0, max=1.0, unit="s")
+
+
+@dataclass(frozen=True)
+class ShipConfig:
+    boat_id: str
+    vessel: str
+    datum: GeoDatum
+    path: PathConfig
+    mission: MissionConfig
+    link: LinkConfig
+    thrusters: ThrusterConfig
+    autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    clock: ClockConfig = field(default_factory=ClockConfig)
+    records: RecordConfig = field(default_factory=RecordConfig)
+
+    def __post_init__(self) -> None:
+        if not self.boat_id or not self.boat_id.replace("-", "").replace("_", "").isalnum():
+            raise ValueError(f"boat_id: must be a short name like 'usv1', got {self.boat_id!r}")
+
+
+@dataclass(frozen=True)
+class ResolvedShip:
+    """A ship file with everything it refers to loaded and derived."""
+
+    source: Path
+    config: ShipConfig
+    vessel: VesselParams
+    frame: LocalFrame
+    path: PathSpec
+    autopilot: AutopilotConfig  # with actuator limits from the thruster model
+    records_dir: Path
+
+
+def with_thruster_limits(cfg: AutopilotConfig, thrusters: ThrusterConfig) -> AutopilotConfig:
+    """The controller's saturation limits: the thruster model's, or tighter ones if configured."""
+    T_u_min, T_u_max, T_r_max = achievable_limits(thrusters)
+    lim = cfg.control.limits
+
+    def tighter(configured: float | None, physical: float) -> float:
+        return physical if configured is None else min(configured, physical)
+
+    limits = LimitsConfig(
+        max_surge_force_n=tighter(lim.max_surge_force_n, T_u_max),
+        max_reverse_surge_force_n=tighter(lim.max_reverse_surge_force_n, -T_u_min),
+        max_yaw_moment_nm=tighter(lim.max_yaw_moment_nm, T_r_max),
+    )
+    return dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, limits=limits))
+
+
+def load_ship(path: str | Path) -> ResolvedShip:
+    """Read and validate a ship file and the vessel file it names. No I/O beyond reading."""
+    file = Path(path)
+    source = str(file)
+    cfg = build(ShipConfig, load_yaml_file(file), source)
+    vessel_file = (file.parent / cfg.vessel).resolve()
+    if not vessel_file.is_file():
+        raise ConfigError(source, "vessel", f"vessel file {str(vessel_file)!r} does not exist")
+    vessel = build(VesselParams, load_yaml_file(vessel_file), str(vessel_file))
+    frame = LocalFrame(cfg.datum)
+    try:
+        spec = cfg.path.spec(frame)
+    except ValueError as exc:
+        raise ConfigError(source, "path", str(exc)) from exc
+    far = max(math.hypot(n, e) for n, e in spec.waypoints)
+    if far > 50_000.0:
+        raise ConfigError(
+            source, "datum", f"the path reaches {far / 1000:.0f} km from the datum; keep it near"
+        )
+    records_dir = (file.parent / cfg.records.dir).resolve()
+    autopilot = with_thruster_limits(cfg.autopilot, cfg.thrusters)
+    return ResolvedShip(file, cfg, vessel, frame, spec, autopilot, records_dir)

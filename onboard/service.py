@@ -1,0 +1,341 @@
+"""usv-onboard's shell: the fixed-rate loop that joins the link, the estimator and the autopilot.
+
+One tick (METHOD 7, DESIGN 2): drain the flight-controller link, feed the estimator, decide the
+failsafe state, run the autopilot when engaged, command thrust (or neutral), report, record.
+Everything that does I/O or reads a clock is here or in an adapter; the pieces it calls are pure.
+
+Deadline scheduling: tick k is due at t0 + k T on the loop clock, so the rate does not drift;
+a tick that starts more than `failsafe.overrun_periods` late is an overrun: it is counted, the
+missed ticks are skipped (never run in a burst), and the boat holds neutral until it is on time.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import IO
+
+from onboard.autopilot import Autopilot, TickOutput
+from onboard.clock import Clock
+from onboard.config import ResolvedShip
+from onboard.estimator import GnssFix, GyroSample, HeadingSample, StateEstimator
+from onboard.mavlink_link import (
+    Attitude,
+    FlightControllerLink,
+    GlobalPosition,
+    GpsRaw,
+    StatusText,
+)
+from onboard.path import build_path
+from onboard.supervisor import Health, Mode, Supervisor, Transition
+from onboard.thrusters import forces_to_normalised, normalised_to_forces
+from onboard.vessel import VesselModel
+
+log = logging.getLogger("usv.onboard")
+
+# MAV_SEVERITY values (MAVLink common.xml).
+SEVERITY_WARNING = 4
+SEVERITY_NOTICE = 5
+SEVERITY_INFO = 6
+
+RECORD_COLUMNS = (
+    "t_s", "fleet_time_s", "mode", "x_m", "y_m", "psi_rad", "u_mps", "v_b_mps", "r_rad_s",
+    "vg_x_mps", "vg_y_mps", "current_x_mps", "current_y_mps", "w", "x_e_m", "y_e_m",
+    "psi_d_rad", "psi_r_rad", "beta_hat", "lookahead_m", "u_ref_mps", "surge_force_n",
+    "yaw_moment_nm", "throttle", "steering", "fix_age_s", "overruns",
+)  # fmt: skip
+
+
+class Recorder:
+    """The state CSV: one row per tick, flushed often so a SIGKILL loses at most a second."""
+
+    def __init__(self, path: Path, flush_interval_s: float) -> None:
+        self.path = path
+        self._file: IO[str] = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(RECORD_COLUMNS)
+        self._flush_interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
+
+    def row(self, values: list[object]) -> None:
+        self._writer.writerow(values)
+        now = time.monotonic()  # wall time: what a kill or power cut takes away
+        if now - self._last_flush >= self._flush_interval_s:
+            self._file.flush()
+            self._last_flush = now
+
+    def close(self) -> None:
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+
+
+@dataclass
+class TickReport:
+    mode: Mode
+    out: TickOutput | None
+    throttle: float
+    steering: float
+
+
+class Onboard:
+    """The composition of one boat's autopilot around its flight-controller link."""
+
+    def __init__(
+        self,
+        ship: ResolvedShip,
+        link: FlightControllerLink,
+        fleet_time_s: Callable[[], float],
+        recorder: Recorder | None = None,
+    ) -> None:
+        self.ship = ship
+        cfg = ship.config
+        self.cfg = cfg
+        self.link = link
+        self.fleet_time_s = fleet_time_s
+        self.recorder = recorder
+        self.vessel = VesselModel(ship.vessel)
+        self.autopilot = Autopilot(self.vessel, build_path(ship.path), ship.autopilot)
+        self.estimator = StateEstimator(self.vessel, cfg.estimator)
+        self.supervisor = Supervisor(cfg.failsafe)
+        self.period_s = 1.0 / cfg.loop.rate_hz
+        self.overruns = 0
+        self._applied = (0.0, 0.0)  # thrust actually commanded, for the estimator's prediction
+        self._last_attitude_s: float | None = None
+        self._last_fix_s: float | None = None
+        self._last_fix_key: tuple[int, float, float] | None = None
+        self._last_velocity: tuple[float, float] | None = None
+        self._fix_reason = "no fix yet"
+        self._last_heartbeat_s = -math.inf
+        self._last_status_s = -math.inf
+        self._last_heading_report_s = -math.inf
+        self._last_command_s = -math.inf
+
+    # ---- inputs ----------------------------------------------------------------------------
+
+    def _ingest(self, now_s: float) -> None:
+        for msg in self.link.poll(now_s):
+            if isinstance(msg, Attitude):
+                self._last_attitude_s = now_s
+                self.estimator.update_heading(HeadingSample(now_s, msg.yaw_rad))
+                self.estimator.update_gyro(GyroSample(now_s, msg.yawspeed_rad_s))
+            elif isinstance(msg, GlobalPosition):
+                # The fix's velocity (ArduPilot: its EKF's); GPS_RAW_INT carries the quality.
+                self._last_velocity = (msg.vn_mps, msg.ve_mps)
+            elif isinstance(msg, GpsRaw):
+                self._on_gps_raw(now_s, msg)
+            elif isinstance(msg, StatusText):
+                log.info("flight controller: %s", msg.text)
+
+    def _on_gps_raw(self, now_s: float, msg: GpsRaw) -> None:
+        key = (msg.time_usec, msg.lat_deg, msg.lon_deg)
+        if key == self._last_fix_key:
+            return  # the same fix again: feeding it twice would double its weight
+        self._last_fix_key = key
+        fix_ok = msg.fix_type >= self.cfg.failsafe.min_fix_type
+        if not fix_ok:
+            self._fix_reason = f"fix type {msg.fix_type} < {self.cfg.failsafe.min_fix_type}"
+            return
+        north, east = self.ship.frame.to_ned(msg.lat_deg, msg.lon_deg)
+        if self._last_velocity is not None:
+            vn, ve = self._last_velocity
+        elif msg.vel_mps is not None and msg.cog_rad is not None:
+            vn, ve = msg.vel_mps * math.cos(msg.cog_rad), msg.vel_mps * math.sin(msg.cog_rad)
+        else:
+            vn = ve = math.nan  # position only: the estimator rejects the velocity part
+        sats = msg.satellites_visible if msg.satellites_visible != 255 else 0
+        fix = GnssFix(now_s, north, east, vn, ve, True, msg.h_acc_m, sats)
+        if self.estimator.update_gnss(fix):
+            self._last_fix_s = now_s
+        else:
+            self._fix_reason = "fix rejected by the estimator"
+
+    def _health(self, now_s: float, on_time: bool) -> Health:
+        fs = self.cfg.failsafe
+        if not self.link.fc_alive(now_s):
+            return Health(False, False, False, on_time, "no flight-controller heartbeat")
+        if self._last_attitude_s is None or now_s - self._last_attitude_s > fs.link_timeout_s:
+            return Health(False, False, False, on_time, "no telemetry")
+        if self._last_fix_s is None or now_s - self._last_fix_s > fs.gnss_timeout_s:
+            return Health(True, False, False, on_time, self._fix_reason or "stale fix")
+        ok, reason = self.estimator.healthy(now_s)
+        return Health(True, True, ok, on_time, reason)
+
+    # ---- one tick --------------------------------------------------------------------------
+
+    def step(self, now_s: float, on_time: bool = True) -> TickReport:
+        self.estimator.predict(now_s, *self._applied)
+        self._ingest(now_s)
+        health = self._health(now_s, on_time)
+        transition = self.supervisor.update(now_s, health)
+        if transition is not None:
+            self._announce(transition)
+            if transition.new is Mode.ACTIVE:
+                nav = self.estimator.nav()
+                if nav is not None:
+                    self.autopilot.reset(nav)  # back onto the path from wherever we are now
+        out: TickOutput | None = None
+        throttle = steering = 0.0
+        nav = self.estimator.nav() if self.supervisor.engaged else None
+        if nav is not None:
+            out = self.autopilot.tick(nav, now_s, self.cfg.mission.speed_mps)
+            if out.path_complete:
+                done = self.supervisor.complete(now_s)
+                if done is not None:
+                    self._announce(done)
+            else:
+                throttle, steering, _ = forces_to_normalised(
+                    self.cfg.thrusters, out.surge_force_n, out.yaw_moment_nm
+                )
+        self._command(now_s, throttle, steering)
+        self._report(now_s, out)
+        if self.recorder is not None:
+            self._record(now_s, out, throttle, steering)
+        return TickReport(self.supervisor.mode, out, throttle, steering)
+
+    def _command(self, now_s: float, throttle: float, steering: float) -> None:
+        """Thrust (or neutral, in every safe state) at the link's command rate."""
+        if now_s - self._last_command_s >= 1.0 / self.cfg.link.command_rate_hz - 1e-6:
+            self.link.send_command(throttle, steering)
+            self._last_command_s = now_s
+            self._applied = normalised_to_forces(self.cfg.thrusters, throttle, steering)
+
+    def _report(self, now_s: float, out: TickOutput | None) -> None:
+        if now_s - self._last_heartbeat_s >= 1.0:
+            self.link.send_heartbeat()
+            self._last_heartbeat_s = now_s
+        boot_ms = int(now_s * 1000.0) & 0xFFFFFFFF
+        loop = self.cfg.loop
+        heading_due = (
+            loop.heading_report_rate_hz > 0.0
+            and now_s - self._last_heading_report_s >= 1.0 / loop.heading_report_rate_hz - 1e-6
+        )
+        if out is not None and heading_due:
+            self.link.send_named_float("psi_d", out.psi_d_rad, boot_ms)
+            self._last_heading_report_s = now_s
+        if now_s - self._last_status_s >= 1.0 / loop.status_rate_hz - 1e-6:
+            self._last_status_s = now_s
+            self.link.send_named_float(
+                "state", float(list(Mode).index(self.supervisor.mode)), boot_ms
+            )
+            if out is not None:
+                self.link.send_named_float("xte", out.y_e_m, boot_ms)
+                self.link.send_named_float("u_ref", out.u_ref_mps, boot_ms)
+
+    def _announce(self, tr: Transition) -> None:
+        severity = (
+            SEVERITY_NOTICE if tr.new in (Mode.ACTIVE, Mode.PATH_COMPLETE) else SEVERITY_WARNING
+        )
+        log.log(
+            logging.INFO if severity == SEVERITY_NOTICE else logging.WARNING,
+            "state %s -> %s: %s",
+            tr.old.value,
+            tr.new.value,
+            tr.reason,
+        )
+        self.link.send_statustext(severity, f"USV {tr.text()}")
+
+    def _record(
+        self, now_s: float, out: TickOutput | None, throttle: float, steering: float
+    ) -> None:
+        nav = self.estimator.nav()
+        nan = math.nan
+        n = (
+            (nav.x_m, nav.y_m, nav.psi_rad, nav.u_mps, nav.v_b_mps, nav.r_rad_s,
+             nav.vg_x_mps, nav.vg_y_mps, nav.current_x_mps, nav.current_y_mps)
+            if nav is not None else (nan,) * 10
+        )  # fmt: skip
+        o = (
+            (out.w, out.x_e_m, out.y_e_m, out.psi_d_rad, out.psi_r_rad, out.beta_hat,
+             out.lookahead_m, out.u_ref_mps, out.surge_force_n, out.yaw_moment_nm)
+            if out is not None else (nan,) * 10
+        )  # fmt: skip
+        fix_age = nan if self._last_fix_s is None else now_s - self._last_fix_s
+        assert self.recorder is not None
+        self.recorder.row(
+            [f"{now_s:.3f}", f"{self.fleet_time_s():.3f}", self.supervisor.mode.value,
+             *(f"{v:.6g}" for v in n), *(f"{v:.6g}" for v in o),
+             f"{throttle:.4f}", f"{steering:.4f}", f"{fix_age:.3f}", self.overruns]
+        )  # fmt: skip
+
+    def shutdown(self, now_s: float, reason: str) -> None:
+        """Neutral thrust, say so, and hand the sticks back."""
+        tr = self.supervisor.stop(now_s, reason)
+        if tr is not None:
+            self._announce(tr)
+        for _ in range(3):  # a lost frame must not leave the last thrust applied for 3 s
+            self.link.send_neutral()
+
+
+def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
+    """The service loop. Returns the process exit code."""
+    cfg = ship.config
+    run_dir = (
+        ship.records_dir
+        / f"{cfg.boat_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{os.getpid()}"
+    )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    link = FlightControllerLink(cfg.link)
+    link.open()
+    if cfg.records.tlog:
+        link.start_tlog(str(run_dir / "mavlink.tlog"))
+    recorder = (
+        Recorder(run_dir / "state.csv", cfg.records.flush_interval_s) if cfg.records.csv else None
+    )
+    onboard = Onboard(ship, link, clock.fleet_time_s, recorder)
+    log.info(
+        "%s: records in %s, loop %.0f Hz, link %s",
+        cfg.boat_id,
+        run_dir,
+        cfg.loop.rate_hz,
+        cfg.link.device,
+    )
+    period = onboard.period_s
+    late_limit = cfg.failsafe.overrun_periods * period
+    t_next = clock.now_s()
+    code = 0
+    try:
+        while not stop.is_set():
+            if not clock.sleep_until(t_next):
+                log.info("clock stopped: exiting")
+                break
+            now = clock.now_s()
+            late = now - t_next
+            on_time = late <= late_limit
+            if not on_time:
+                missed = math.floor(late / period)
+                onboard.overruns += 1
+                log.warning("loop overrun: %.1f ms late, skipping %d tick(s)", late * 1e3, missed)
+                t_next += missed * period
+            onboard.step(now, on_time)
+            t_next += period
+    except Exception:
+        log.exception("loop failed")
+        code = 1
+    finally:
+        onboard.shutdown(clock.now_s(), "service stopping")
+        link.close()
+        if recorder is not None:
+            recorder.close()
+        log.info("stopped: overruns %d, link counters %s", onboard.overruns, dict(link.counters))
+    return code
+
+
+def install_signal_handlers(stop: threading.Event) -> None:
+    """SIGTERM (systemctl stop) and SIGINT end the loop cleanly: neutral, close, exit 0."""
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        log.info("received %s", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)

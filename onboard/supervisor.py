@@ -1,0 +1,124 @@
+"""Failsafe supervisor: which state the boat is in, and whether the autopilot may command thrust.
+
+A pure state machine (time comes in as an argument), modelled on ArduPilot's named failsafes: each
+cause has a state, a safe action (neutral thrust) and a one-line reason that the service sends as
+STATUSTEXT and logs once on entry and once on recovery. Recovery is automatic once the cause has
+been clear for `recovery_s`, so a flickering link does not make the thrusters flicker with it.
+
+Priority when several causes hold at once (the first wins, so the operator is told the root
+cause): link lost > GNSS lost > estimator fault > loop overrun.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from onboard.schema import integer, num
+
+
+class Mode(enum.Enum):
+    STARTING = "starting"  # waiting for the link, a fix and the estimator
+    ACTIVE = "active"  # following the path
+    LINK_LOST = "link-lost"  # no flight-controller heartbeat or telemetry
+    GNSS_LOST = "gnss-lost"  # no fix, degraded or stale
+    ESTIMATOR_FAULT = "estimator-fault"  # non-finite or diverged state estimate
+    OVERRUN = "overrun"  # our own loop missed its deadlines
+    PATH_COMPLETE = "path-complete"  # end of the path: stopped
+    STOPPING = "stopping"  # shutting down
+
+
+SAFE_MODES = frozenset(Mode) - {Mode.ACTIVE}
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    """Timeouts and thresholds of the failsafes."""
+
+    link_timeout_s: float = num(default=1.0, gt=0.0, max=30.0, unit="s")
+    gnss_timeout_s: float = num(default=1.0, gt=0.0, max=30.0, unit="s")
+    # GPS_RAW_INT fix_type below this is "no fix" (3 = 3D). Satellite count and eph limits are
+    # the estimator's (EstimatorConfig.min_sats, max_eph_m): one place decides what a fix is worth.
+    min_fix_type: int = integer(default=3, min=2, max=6)
+    recovery_s: float = num(default=1.0, min=0.0, max=30.0, unit="s")
+    overrun_periods: float = num(default=3.0, gt=1.0, unit="periods")  # a tick this late is a fault
+
+
+@dataclass(frozen=True, slots=True)
+class Health:
+    """What the service observed this tick."""
+
+    link_ok: bool
+    gnss_ok: bool
+    estimator_ok: bool
+    loop_on_time: bool
+    reason: str = ""  # detail for the failing cause, e.g. "fix type 1 < 3"
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    t_s: float
+    old: Mode
+    new: Mode
+    reason: str
+
+    def text(self) -> str:
+        """A STATUSTEXT-sized line (<= 50 characters where it can be)."""
+        return f"{self.new.value}: {self.reason}"[:50] if self.reason else self.new.value
+
+
+def _cause(h: Health) -> Mode | None:
+    if not h.link_ok:
+        return Mode.LINK_LOST
+    if not h.gnss_ok:
+        return Mode.GNSS_LOST
+    if not h.estimator_ok:
+        return Mode.ESTIMATOR_FAULT
+    if not h.loop_on_time:
+        return Mode.OVERRUN
+    return None
+
+
+class Supervisor:
+    def __init__(self, cfg: FailsafeConfig) -> None:
+        self.cfg = cfg
+        self.mode = Mode.STARTING
+        self._clear_since_s: float | None = None
+        self.transitions = 0
+
+    @property
+    def engaged(self) -> bool:
+        """True only while the autopilot's thrust command may reach the actuators."""
+        return self.mode is Mode.ACTIVE
+
+    def _go(self, t_s: float, new: Mode, reason: str) -> Transition | None:
+        if new is self.mode:
+            return None
+        tr = Transition(t_s, self.mode, new, reason)
+        self.mode = new
+        self.transitions += 1
+        return tr
+
+    def update(self, t_s: float, health: Health) -> Transition | None:
+        """Advance the state machine; returns the transition if the mode changed."""
+        if self.mode in (Mode.STOPPING, Mode.PATH_COMPLETE):
+            return None
+        cause = _cause(health)
+        if cause is not None:
+            self._clear_since_s = None
+            return self._go(t_s, cause, health.reason or cause.value)
+        if self.mode is Mode.ACTIVE:
+            return None
+        if self._clear_since_s is None:
+            self._clear_since_s = t_s
+        if t_s - self._clear_since_s >= self.cfg.recovery_s or self.mode is Mode.STARTING:
+            starting = self.mode is Mode.STARTING
+            reason = "engaged" if starting else f"recovered from {self.mode.value}"
+            return self._go(t_s, Mode.ACTIVE, reason)
+        return None
+
+    def complete(self, t_s: float) -> Transition | None:
+        return self._go(t_s, Mode.PATH_COMPLETE, "end of path reached, holding neutral")
+
+    def stop(self, t_s: float, reason: str) -> Transition | None:
+        return self._go(t_s, Mode.STOPPING, reason)
