@@ -102,9 +102,7 @@ def component_us(r: ResolvedScenario, n: int = 20000) -> dict[str, float]:
 
     return {
         "path.frame": timed(lambda: path.frame(100.0)),
-        "guidance.guide": timed(
-            lambda: guide(g, vessel, path, nav, 100.0, 0.01, 1.0, False, 0.0)
-        ),
+        "guidance.guide": timed(lambda: guide(g, vessel, path, nav, 100.0, 0.01, 1.0, False, 0.0)),
         "control laws": timed(
             lambda: (
                 ctl.heading_moment(vessel, c, 3.0, 0.01, 0.001, 0.02, ref),

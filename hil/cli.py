@@ -16,7 +16,30 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--out", required=True, help="output directory")
     sim.add_argument("--variant", help="run only this variant (default: all)")
     sim.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    srv = sub.add_parser(
+        "serve", help="hardware-in-the-loop emulator: boats, sea and flight controllers on ptys"
+    )
+    srv.add_argument("scenario", help="scenario YAML file with a `hil` section")
+    srv.add_argument("--variant", help="the variant to run (needed if the file has several)")
+    srv.add_argument("--out", required=True, help="output directory (truth CSVs, serve.json)")
+    srv.add_argument("--link-dir", required=True, help="directory for the <boat>.pty links")
+    srv.add_argument("--clock", required=True, help="shared clock file to publish sim time in")
+    srv.add_argument("--speed", type=float, help="sim seconds per wall second (default: hil)")
+    rig = sub.add_parser(
+        "rig", help="real processes: the emulator and one usv-onboard per boat, on the rig clock"
+    )
+    rig.add_argument("scenario", help="scenario YAML file with a `hil` section")
+    rig.add_argument("--out", required=True, help="output directory")
+    rig.add_argument("--variant", help="run only this variant (default: all)")
+    rig.add_argument("--speed", type=float, help="sim seconds per wall second (default: hil)")
     args = parser.parse_args(argv)
+
+    if args.command == "rig":
+        from hil.rig import rig_main
+
+        return rig_main(args.scenario, args.out, args.variant, speed=args.speed)
+    if args.command == "serve":
+        return _serve(args)
 
     if args.command == "sim":
         from hil.sim import run_file
@@ -26,6 +49,65 @@ def main(argv: list[str] | None = None) -> int:
         except ConfigError as exc:
             print(f"usv-hil: config error: {exc}", file=sys.stderr)
             return 2
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+    from pathlib import Path
+
+    from hil.scenario import resolve
+    from hil.serve import serve, with_speed
+
+    try:
+        resolved = resolve(args.scenario, args.variant)
+    except ConfigError as exc:
+        print(f"usv-hil: config error: {exc}", file=sys.stderr)
+        return 2
+    if len(resolved) != 1:
+        names = ", ".join(r.variant for r in resolved)
+        print(
+            f"usv-hil: {args.scenario} has several variants ({names}): pick one with --variant",
+            file=sys.stderr,
+        )
+        return 2
+    scenario = resolved[0]
+    if args.speed is not None:
+        try:
+            scenario = with_speed(scenario, args.speed)
+        except ValueError as exc:
+            print(f"usv-hil: --speed: {exc}", file=sys.stderr)
+            return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop.set()  # the loop ends at its next step and cleans up (links, clock)
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, on_signal)
+    link_dir = Path(args.link_dir)
+
+    def ready() -> None:
+        cfg = scenario.config
+        links = ", ".join(str(link_dir / f"{b}.pty") for b in cfg.boats)
+        print(
+            f"usv-hil serve: {cfg.name}/{scenario.variant} at {cfg.hil.speed_factor:g}x; "
+            f"links {links}; clock {args.clock}",
+            flush=True,
+        )
+
+    try:
+        result = serve(scenario, Path(args.out), link_dir, Path(args.clock), stop, ready)
+    except OSError as exc:  # a link path taken by a real file, an unwritable directory, ...
+        print(f"usv-hil serve: {exc}", file=sys.stderr)
+        return 1
+    print(
+        f"usv-hil serve: {result.sim_time_s:.1f} s simulated in {result.wall_time_s:.1f} s "
+        f"(achieved {result.achieved_speed_factor:.2f}x, max lag {result.max_lag_wall_s:.3f} s"
+        f"{', stopped early' if result.stopped_early else ''})",
+        flush=True,
+    )
     return 0
 
 

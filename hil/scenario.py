@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil.hilspec import HilSpec
 from hil.plant import CurrentConfig, PlantParams
 from onboard.autopilot import AutopilotConfig
 from onboard.path import PathSpec
@@ -68,10 +69,21 @@ class ScenarioConfig:
     current: CurrentConfig = field(default_factory=CurrentConfig)
     plant: PlantSpec = field(default_factory=PlantSpec)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+    hil: HilSpec = field(default_factory=HilSpec)  # `usv-hil serve` only; `sim` ignores it
+    # Extra ship-file keys for each boat's `usv-onboard` in the rig (estimator, failsafe, loop);
+    # validated when the rig writes and loads the ship files, before anything starts.
+    onboard: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.boats:
             raise ValueError("boats: a scenario needs at least one boat")
+        for i, pf in enumerate(self.hil.process_faults):
+            if pf.boat not in self.boats:
+                raise ValueError(f"hil: process_faults[{i}] names unknown boat {pf.boat!r}")
+        for i, fault in enumerate(self.hil.faults):
+            unknown = sorted(set(fault.boats) - set(self.boats))
+            if unknown:
+                raise ValueError(f"hil: faults[{i}] names unknown boat(s) {unknown}")
         ratio = self.plant_rate_hz / self.control_rate_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError(

@@ -92,9 +92,14 @@ class Autopilot:
         self._torque_saturated = False
 
     def reset(self, nav: NavState) -> None:
-        """(Re-)initialise on the path by a global nearest-point search (METHOD 3.2)."""
+        """(Re-)initialise on the path by a global nearest-point search (METHOD 3.2).
+
+        The drift estimate beta_hat survives a re-engagement (after a failsafe): it describes
+        the current, which a few seconds of neutral thrust did not change.
+        """
         self.w = self.path.nearest(nav.x_m, nav.y_m)
-        self.beta_hat = 0.0
+        if not self._started:
+            self.beta_hat = 0.0
         self.psi_r = nav.psi_rad
         self.r_r = nav.r_rad_s
         self.u_ref = nav.u_mps

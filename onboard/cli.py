@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     install_signal_handlers(stop)
     clock: Clock = (
-        SharedClock(ship.config.clock.path)
+        SharedClock(ship.config.clock.path, ship.config.clock.ack_path or None)
         if ship.config.clock.source == "rig"
         else MonotonicClock()
     )

@@ -7,6 +7,13 @@
   memory-mapped file of its own (not over the MAVLink link: when the link is cut, time must go on,
   or no link-loss watchdog could ever fire). Loop time and fleet time are both that clock.
 
+Lockstep on the bench: this machine's scheduler stalls a process for up to ~100 ms now and then,
+which at 10x would look like a second of lost time to the onboard loop. So each onboard process
+acknowledges every tick in a file of its own (`ack_path`, same record format), and the emulator
+does not run more than about one control period ahead of a RESPONSIVE onboard process. One that
+has not acknowledged for half a wall second (killed, stopped, hung) is not waited for: time goes
+on through every fault.
+
 The file holds one record, written with a sequence lock so a reader never sees a torn value:
 `<Q seq, d sim_time_s, d speed_factor, Q flags>` (little-endian, 32 bytes); seq is odd while the
 writer is mid-update; flag bit 0 means the rig has finished.
@@ -38,6 +45,10 @@ class Clock(Protocol):
         """Block until loop time reaches t_s; False if the clock has stopped for good."""
         ...
 
+    def tick_done(self, t_s: float) -> None:
+        """The loop finished its tick of time t_s (the bench's lockstep; a no-op at sea)."""
+        ...
+
 
 class MonotonicClock:
     def now_s(self) -> float:
@@ -51,6 +62,9 @@ class MonotonicClock:
         if delay > 0.0:
             time.sleep(delay)
         return True
+
+    def tick_done(self, t_s: float) -> None:
+        pass
 
 
 class SharedClockWriter:
@@ -90,10 +104,15 @@ class SharedClock:
     POLL_S = 0.0002
     STALL_TIMEOUT_S = 30.0  # wall seconds without progress before the clock counts as stopped
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, ack_path: str | Path | None = None) -> None:
         self.path = Path(path)
         self._fd = os.open(self.path, os.O_RDONLY)
         self._map = mmap.mmap(self._fd, CLOCK_RECORD.size, access=mmap.ACCESS_READ)
+        self._ack = SharedClockWriter(ack_path, 0.0) if ack_path else None
+
+    def tick_done(self, t_s: float) -> None:
+        if self._ack is not None:
+            self._ack.publish(t_s)
 
     def _read(self) -> tuple[float, float, int]:
         while True:
@@ -133,3 +152,69 @@ class SharedClock:
     def close(self) -> None:
         self._map.close()
         os.close(self._fd)
+        if self._ack is not None:
+            self._ack.close()
+
+
+def ack_path_for(clock_path: str | Path, boat_id: str) -> Path:
+    """Where a boat's onboard process acknowledges its ticks on the bench (the lockstep)."""
+    p = Path(clock_path)
+    return p.with_name(f"{p.name}.{boat_id}.ack")
+
+
+class AckFollower:
+    """The emulator's side of the lockstep with one onboard process.
+
+    `wait_until(t)` returns once the onboard process has acknowledged a tick no older than
+    `t - lead_s`, or at once if it has no ack file yet, or once it has been silent for
+    `stall_wall_s` of wall time (killed, stopped or hung: time must go on through faults).
+    """
+
+    STALL_WALL_S = 0.5
+    POLL_S = 0.0002
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._reader: SharedClock | None = None
+        self._inode = -1
+        self._last = -1.0
+        self._last_change_wall = time.monotonic()
+        self.waits = 0
+
+    def _open(self) -> bool:
+        try:
+            inode = os.stat(self.path).st_ino
+            if self._reader is not None and inode == self._inode:
+                return True
+            reader = SharedClock(self.path)  # a restarted process writes a new file
+        except (OSError, ValueError):
+            return False
+        if self._reader is not None:
+            self._reader.close()
+        self._reader, self._inode = reader, inode
+        self._last_change_wall = time.monotonic()
+        return True
+
+    def wait_until(self, t_s: float, lead_s: float) -> None:
+        if self._reader is None and not self._open():
+            return
+        waited = False
+        while True:
+            assert self._reader is not None
+            acked = self._reader.now_s()
+            if acked >= t_s - lead_s:
+                break
+            now = time.monotonic()
+            if acked != self._last:
+                self._last, self._last_change_wall = acked, now
+            elif now - self._last_change_wall > self.STALL_WALL_S:
+                self._open()  # silent: perhaps restarted under a new file; do not wait
+                break
+            waited = True
+            time.sleep(self.POLL_S)
+        self.waits += waited
+
+    def close(self) -> None:
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None

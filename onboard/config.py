@@ -65,6 +65,7 @@ class ClockConfig:
 
     source: Literal["monotonic", "rig"] = "monotonic"
     path: str = ""
+    ack_path: str = ""  # rig only: where this boat acknowledges its ticks (lockstep)
 
     def __post_init__(self) -> None:
         if self.source == "rig" and not self.path:

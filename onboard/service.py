@@ -4,9 +4,10 @@ One tick (METHOD 7, DESIGN 2): drain the flight-controller link, feed the estima
 failsafe state, run the autopilot when engaged, command thrust (or neutral), report, record.
 Everything that does I/O or reads a clock is here or in an adapter; the pieces it calls are pure.
 
-Deadline scheduling: tick k is due at t0 + k T on the loop clock, so the rate does not drift;
-a tick that starts more than `failsafe.overrun_periods` late is an overrun: it is counted, the
-missed ticks are skipped (never run in a burst), and the boat holds neutral until it is on time.
+Deadline scheduling: tick k is due at t0 + k T on the loop clock, so the rate does not drift. A
+tick that starts a period or more late is an overrun: counted, reported, and the missed ticks are
+skipped (never run in a burst). A tick later than `failsafe.overrun_fault_s` is a fault: the boat
+holds neutral until the loop is on time again.
 """
 
 from __future__ import annotations
@@ -111,6 +112,7 @@ class Onboard:
         self.overruns = 0
         self._applied = (0.0, 0.0)  # thrust actually commanded, for the estimator's prediction
         self._last_attitude_s: float | None = None
+        self._last_ingest_s = -math.inf
         self._last_fix_s: float | None = None
         self._last_fix_key: tuple[int, float, float] | None = None
         self._last_velocity: tuple[float, float] | None = None
@@ -123,18 +125,36 @@ class Onboard:
     # ---- inputs ----------------------------------------------------------------------------
 
     def _ingest(self, now_s: float) -> None:
-        for msg in self.link.poll(now_s):
+        """Feed what arrived to the estimator in order, each message at the time it was sent.
+
+        After a stall (ours, or the machine's) a poll returns a backlog; stamping it all with the
+        poll's time would compare old headings with the present and gate them out. The flight
+        controller's time_boot_ms orders and spaces the backlog; the newest message is taken
+        as current (a pty or a UART adds well under a tick).
+        """
+        msgs = self.link.poll(now_s)
+        boot_ms = [m.time_boot_ms for m in msgs if isinstance(m, Attitude | GlobalPosition)]
+        newest_ms = max(boot_ms) if boot_ms else 0
+        t_msg = self._last_ingest_s
+        for msg in msgs:
+            if isinstance(msg, Attitude | GlobalPosition):
+                age_s = (newest_ms - msg.time_boot_ms) / 1000.0
+                t_msg = min(max(now_s - age_s, t_msg), now_s)
             if isinstance(msg, Attitude):
                 self._last_attitude_s = now_s
-                self.estimator.update_heading(HeadingSample(now_s, msg.yaw_rad))
-                self.estimator.update_gyro(GyroSample(now_s, msg.yawspeed_rad_s))
+                self.estimator.predict(t_msg, *self._applied)
+                self.estimator.update_heading(HeadingSample(t_msg, msg.yaw_rad))
+                self.estimator.update_gyro(GyroSample(t_msg, msg.yawspeed_rad_s))
             elif isinstance(msg, GlobalPosition):
                 # The fix's velocity (ArduPilot: its EKF's); GPS_RAW_INT carries the quality.
                 self._last_velocity = (msg.vn_mps, msg.ve_mps)
             elif isinstance(msg, GpsRaw):
-                self._on_gps_raw(now_s, msg)
+                self.estimator.predict(t_msg, *self._applied)
+                self._on_gps_raw(t_msg, msg)
             elif isinstance(msg, StatusText):
                 log.info("flight controller: %s", msg.text)
+        self._last_ingest_s = now_s
+        self.estimator.predict(now_s, *self._applied)
 
     def _on_gps_raw(self, now_s: float, msg: GpsRaw) -> None:
         key = (msg.time_usec, msg.lat_deg, msg.lon_deg)
@@ -161,6 +181,8 @@ class Onboard:
 
     def _health(self, now_s: float, on_time: bool) -> Health:
         fs = self.cfg.failsafe
+        if not on_time:
+            return Health(True, True, True, False, "loop stalled past overrun_fault_s")
         if not self.link.fc_alive(now_s):
             return Health(False, False, False, on_time, "no flight-controller heartbeat")
         if self._last_attitude_s is None or now_s - self._last_attitude_s > fs.link_timeout_s:
@@ -173,7 +195,6 @@ class Onboard:
     # ---- one tick --------------------------------------------------------------------------
 
     def step(self, now_s: float, on_time: bool = True) -> TickReport:
-        self.estimator.predict(now_s, *self._applied)
         self._ingest(now_s)
         health = self._health(now_s, on_time)
         transition = self.supervisor.update(now_s, health)
@@ -232,6 +253,8 @@ class Onboard:
                 self.link.send_named_float("u_ref", out.u_ref_mps, boot_ms)
 
     def _announce(self, tr: Transition) -> None:
+        if tr.new is Mode.ESTIMATOR_FAULT:
+            log.warning("estimator counters at fault: %s", self.estimator.counters())
         severity = (
             SEVERITY_NOTICE if tr.new in (Mode.ACTIVE, Mode.PATH_COMPLETE) else SEVERITY_WARNING
         )
@@ -300,7 +323,7 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
         cfg.link.device,
     )
     period = onboard.period_s
-    late_limit = cfg.failsafe.overrun_periods * period
+    fault_late_s = cfg.failsafe.overrun_fault_s
     t_next = clock.now_s()
     code = 0
     try:
@@ -310,13 +333,19 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
                 break
             now = clock.now_s()
             late = now - t_next
-            on_time = late <= late_limit
-            if not on_time:
+            on_time = late <= fault_late_s
+            if late >= period:
+                # Missed deadlines: count them and skip them (never run ticks in a burst).
                 missed = math.floor(late / period)
                 onboard.overruns += 1
-                log.warning("loop overrun: %.1f ms late, skipping %d tick(s)", late * 1e3, missed)
+                if onboard.overruns <= 10 or onboard.overruns % 100 == 0:
+                    log.warning(
+                        "loop overrun #%d: %.0f ms late, skipping %d tick(s)",
+                        onboard.overruns, late * 1e3, missed,
+                    )  # fmt: skip
                 t_next += missed * period
             onboard.step(now, on_time)
+            clock.tick_done(now)
             t_next += period
     except Exception:
         log.exception("loop failed")
@@ -326,7 +355,10 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
         link.close()
         if recorder is not None:
             recorder.close()
-        log.info("stopped: overruns %d, link counters %s", onboard.overruns, dict(link.counters))
+        log.info(
+            "stopped: overruns %d, link counters %s, estimator %s",
+            onboard.overruns, dict(link.counters), onboard.estimator.counters(),
+        )  # fmt: skip
     return code
 
 

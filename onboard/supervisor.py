@@ -41,7 +41,9 @@ class FailsafeConfig:
     # the estimator's (EstimatorConfig.min_sats, max_eph_m): one place decides what a fix is worth.
     min_fix_type: int = integer(default=3, min=2, max=6)
     recovery_s: float = num(default=1.0, min=0.0, max=30.0, unit="s")
-    overrun_periods: float = num(default=3.0, gt=1.0, unit="periods")  # a tick this late is a fault
+    # A tick later than this is a fault (neutral until on time again). Shorter lateness is an
+    # overrun: counted and reported, not a failsafe; the estimator predicts across the gap.
+    overrun_fault_s: float = num(default=0.5, gt=0.0, max=10.0, unit="s")
 
 
 @dataclass(frozen=True, slots=True)

@@ -165,7 +165,7 @@ def test_link_sees_heartbeats_and_requests_rates(rig_factory: Any) -> None:
     before = len(rig.of(Attitude))
     rig.run(2.0)
     assert 38 <= len(rig.of(Attitude)) - before <= 42
-    assert not rig.link.fc_alive(rig.t + 1.5)
+    assert not rig.link.fc_alive(rig.t + rig.link.cfg.heartbeat_timeout_s + 0.5)
 
 
 def test_typed_telemetry_with_unit_conversion(rig_factory: Any) -> None:
@@ -305,7 +305,7 @@ def test_link_survives_an_emulator_restart_on_the_same_path(rig_factory: Any) ->
     rig = rig_factory()
     rig.until(lambda: rig.link.fc_alive(rig.t) and not rig.link.rates_pending, 5.0)
     rig.transport.close()  # the HIL process dies: the pty and its symlink go away
-    rig.run(1.5)
+    rig.run(rig.link.cfg.heartbeat_timeout_s + 0.5)
     assert rig.link.counters.get("read_error", 0) > 0
     assert not rig.link.fc_alive(rig.t)
     rig.transport = PtyTransport(rig.path)  # restarted: a new pty behind the same symlink

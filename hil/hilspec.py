@@ -1,0 +1,91 @@
+"""The ``hil`` section of a scenario file: what `usv-hil serve` needs beyond the plant.
+
+Ignored by `usv-hil sim` (the in-process simulator calls the control tick directly). Example::
+
+    hil:
+      datum: {lat0_deg: 35.70, lon0_deg: 120.15}
+      speed_factor: 10
+      thrusters: {kind: skid, max_forward_thrust_n: 10, max_reverse_thrust_n: 10,
+                  lever_arm_m: 0.5}
+      thrust_lag_s: 0.15
+      seed: 7
+      emulator: {gcs_system_id: 255, rc_override_timeout_s: 3, gcs_failsafe_timeout_s: 5}
+      faults:
+        - {kind: telemetry_stop, start_s: 60, duration_s: 5}
+        - {kind: corrupt_bytes, probability: 0.01, burst_rate_hz: 0.5, burst_bytes: 64}
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from hil.faults import FaultSpec
+from hil.fc_emulator import EmulatorConfig
+from hil.sensors import SensorConfig
+from onboard.geo import GeoDatum
+from onboard.schema import integer, num
+from onboard.thrusters import ThrusterConfig, ThrusterKind
+
+__all__ = ["EmulatorSpec", "HilSpec", "ProcessFault"]
+
+
+@dataclass(frozen=True)
+class EmulatorSpec:
+    """The flight-controller parameters a scenario sets; the rest are Rover's defaults."""
+
+    gcs_system_id: int = integer(default=255, min=1, max=255)  # SYSID_MYGCS / MAV_GCS_SYSID
+    rc_override_timeout_s: float = num(
+        default=3.0, min=-1.0, max=60.0, unit="s"
+    )  # RC_OVERRIDE_TIME
+    gcs_failsafe_enabled: bool = True  # FS_GCS_ENABLE
+    gcs_failsafe_timeout_s: float = num(default=5.0, min=0.0, max=120.0, unit="s")  # FS_GCS_TIMEOUT
+
+    def emulator_config(self, frame: ThrusterKind) -> EmulatorConfig:
+        # MOT_THST_EXPO stays 0: the thruster model's thrust_expo is the end-to-end curve.
+        return EmulatorConfig(
+            system_id=1,
+            gcs_system_id=self.gcs_system_id,
+            frame=frame,
+            rc_override_timeout_s=self.rc_override_timeout_s,
+            gcs_failsafe_enabled=self.gcs_failsafe_enabled,
+            gcs_failsafe_timeout_s=self.gcs_failsafe_timeout_s,
+        )
+
+
+def _default_datum() -> GeoDatum:
+    return GeoDatum(lat0_deg=35.70, lon0_deg=120.15)
+
+
+def _default_thrusters() -> ThrusterConfig:
+    return ThrusterConfig(
+        kind="separate",
+        max_forward_thrust_n=20.0,
+        max_reverse_thrust_n=20.0,
+        max_yaw_moment_nm=20.0,
+    )
+
+
+@dataclass(frozen=True)
+class ProcessFault:
+    """A fault the rig injects on a boat's `usv-onboard` process at a simulated time."""
+
+    boat: str
+    at_s: float = num(min=0.0, unit="s")
+    action: Literal["kill", "stop", "cont", "restart"] = "kill"
+
+
+@dataclass(frozen=True)
+class HilSpec:
+    """Bench settings of one scenario; the scenario's x, y are NED metres about ``datum``."""
+
+    datum: GeoDatum = field(default_factory=_default_datum)
+    speed_factor: float = num(default=10.0, gt=0.0, max=10000.0, doc="sim s per wall s")
+    thrusters: ThrusterConfig = field(default_factory=_default_thrusters)
+    # Actuator first-order lag on the forces after the thruster model; replaces the plant's own.
+    thrust_lag_s: float = num(default=0.15, min=0.0, max=5.0, unit="s")
+    sensors: SensorConfig = field(default_factory=SensorConfig)  # its own seed is not used:
+    seed: int = integer(default=0, min=0, doc="boat i's sensors use seed + i")
+    emulator: EmulatorSpec = field(default_factory=EmulatorSpec)
+    faults: tuple[FaultSpec, ...] = ()
+    process_faults: tuple[ProcessFault, ...] = ()  # `usv-hil rig` only

@@ -1,0 +1,314 @@
+"""`usv-hil rig`: the real processes on the bench: one emulator, one `usv-onboard` per boat.
+
+The rig writes a ship file per boat (the boat's pty, the rig clock, the scenario's controller
+settings), starts `usv-hil serve` and then each `usv-onboard` as separate processes, injects the
+process faults the scenario names (SIGKILL, SIGSTOP/SIGCONT, restart) at simulated times, and
+stops everything cleanly: children get SIGTERM, then SIGKILL after a grace period, and die with
+the rig if the rig itself dies (PR_SET_PDEATHSIG). `usv-onboard` gets nothing from the simulator
+but MAVLink bytes and the clock; metrics come only from the emulator's truth records.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import math
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import yaml
+
+from hil.metrics import BoatTrace, compute_metrics
+from hil.scenario import ResolvedScenario, resolve
+from hil.serve import with_speed
+from onboard.clock import SharedClock, ack_path_for
+from onboard.path import build_path, errors, project
+from onboard.schema import ConfigError, to_plain
+from onboard.thrusters import normalised_to_forces
+from onboard.vessel import VesselModel
+
+Progress = Callable[[str], None]
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    """Children must not outlive the rig, even if it is SIGKILLed (Linux prctl)."""
+    with contextlib.suppress(OSError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    _log: IO[bytes] | None = None
+
+    def start(self) -> None:
+        self._log = open(self.log_path, "ab")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            self.argv,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            preexec_fn=_die_with_parent,  # safe: the rig holds no threads or zenoh session
+        )
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            assert self.proc is not None
+            self.proc.send_signal(sig)
+
+    def stop(self, grace_s: float = 5.0) -> int | None:
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)  # a stopped process cannot act on SIGTERM
+            self.proc.terminate()
+            try:
+                self.proc.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+        return self.proc.returncode
+
+
+def ship_file_for(
+    r: ResolvedScenario, boat: str, link_dir: Path, clock_path: Path, records_dir: Path
+) -> dict[str, Any]:
+    """The ship file a boat's `usv-onboard` gets on the bench (same format as at sea)."""
+    cfg = r.config
+    hil = cfg.hil
+    vessel_path = (r.source.parent / cfg.vessel).resolve()
+    ship: dict[str, Any] = {
+        "boat_id": boat,
+        "vessel": str(vessel_path),
+        "datum": to_plain(hil.datum),
+        "path": {"waypoints": [list(p) for p in cfg.path.waypoints], "kind": cfg.path.kind},
+        "mission": {"speed_mps": cfg.mission.speed_mps},
+        "link": {
+            "device": str(link_dir / f"{boat}.pty"),
+            "baud": 921600,
+            "command_rate_hz": min(20.0, cfg.control_rate_hz),
+        },
+        "thrusters": to_plain(hil.thrusters),
+        "autopilot": r.raw.get("autopilot", {}),
+        "loop": {"rate_hz": cfg.control_rate_hz},
+        "clock": {
+            "source": "rig",
+            "path": str(clock_path),
+            "ack_path": str(ack_path_for(clock_path, boat)),
+        },
+        "records": {"dir": str(records_dir)},
+    }
+    for key, value in (r.raw.get("onboard") or {}).items():
+        ship[key] = value if not isinstance(value, dict) else {**ship.get(key, {}), **value}
+    return ship
+
+
+def _wait_for(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"rig: timed out after {timeout_s:.0f} s waiting for {what}")
+        time.sleep(0.01)
+
+
+def load_truth(path: Path) -> dict[str, np.ndarray]:
+    data = np.genfromtxt(path, delimiter=",", names=True, dtype=float)
+    return {name: np.atleast_1d(data[name]) for name in data.dtype.names or ()}
+
+
+def trace_from_truth(r: ResolvedScenario, truth: dict[str, np.ndarray]) -> BoatTrace:
+    """Score at the controller's pivot point, from the emulator's truth only."""
+    vessel = VesselModel(r.vessel)
+    path = build_path(r.config.path)
+    x, y, psi = truth["x_m"], truth["y_m"], truth["psi_rad"]
+    x_b = x + vessel.eps_m * np.cos(psi)
+    y_b = y + vessel.eps_m * np.sin(psi)
+    y_e = np.empty_like(x_b)
+    w = path.nearest(float(x_b[0]), float(y_b[0]))
+    for i in range(len(x_b)):
+        w = project(path, float(x_b[i]), float(y_b[i]), w)
+        y_e[i] = errors(path.frame(w), float(x_b[i]), float(y_b[i]))[1]
+    thr = r.config.hil.thrusters
+    forces = [
+        normalised_to_forces(thr, a, b)
+        for a, b in zip(truth["throttle"], truth["steering"], strict=True)
+    ]
+    T_u = np.array([f[0] for f in forces])
+    T_r = np.array([f[1] for f in forces])
+    psi_d = truth.get("psi_d", np.full_like(psi, np.nan))
+    psi_d = np.where(np.isfinite(psi_d), psi_d, psi)  # before the first report: no error
+    px, py = path.sample(400)
+    return BoatTrace(
+        t_s=truth["t_s"], x_m=x_b, y_m=y_b, psi_rad=psi, u_mps=truth["u_mps"],
+        r_rad_s=truth["r_rad_s"], y_e_m=y_e, psi_d_rad=psi_d,
+        u_mission_mps=np.full_like(psi, r.config.mission.speed_mps), T_u_n=T_u, T_r_nm=T_r,
+        path_x_m=px, path_y_m=py,
+    )  # fmt: skip
+
+
+def run_variant(
+    r: ResolvedScenario, out_dir: Path, progress: Progress | None = print
+) -> dict[str, Any]:
+    """Run one variant with real processes; returns its metrics.json entry."""
+    cfg = r.config
+    out_dir.mkdir(parents=True, exist_ok=True)
+    # Short paths: a pty symlink path must stay well below the socket/termios limits.
+    work = Path(tempfile.mkdtemp(prefix="usv-rig-"))
+    link_dir = work / "links"
+    link_dir.mkdir()
+    clock_path = work / "clock"
+    records = out_dir / "records"
+    ships = {}
+    for boat in cfg.boats:
+        ship = ship_file_for(r, boat, link_dir, clock_path, records)
+        ship_path = out_dir / f"ship_{boat}.yaml"
+        ship_path.write_text(yaml.safe_dump(ship, sort_keys=False))
+        ships[boat] = ship_path
+    # Validate every ship file before starting anything (errors name the ship file).
+    from onboard.config import load_ship
+
+    for ship_path in ships.values():
+        load_ship(ship_path)
+    serve = Child(
+        "serve",
+        [sys.executable, "-m", "hil.cli", "serve", str(r.source), "--variant", r.variant,
+         "--out", str(out_dir), "--link-dir", str(link_dir), "--clock", str(clock_path),
+         "--speed", str(cfg.hil.speed_factor)],
+        out_dir / "serve.log",
+    )  # fmt: skip
+    onboards = {
+        b: Child(
+            b,
+            [sys.executable, "-m", "onboard.cli", "--config", str(p)],
+            out_dir / f"onboard_{b}.log",
+        )
+        for b, p in ships.items()
+    }
+    wall0 = time.monotonic()
+    events: list[dict[str, Any]] = []
+    try:
+        serve.start()
+        _wait_for(
+            lambda: clock_path.exists() and all((link_dir / f"{b}.pty").exists() for b in ships),
+            60.0,
+            "the emulator's links and clock",
+        )
+        clock = SharedClock(clock_path)
+        for child in onboards.values():
+            child.start()
+        faults = sorted(cfg.hil.process_faults, key=lambda f: f.at_s)
+        next_report = 0.0
+        while serve.alive():
+            now = clock.now_s()
+            while faults and now >= faults[0].at_s:
+                f = faults.pop(0)
+                _apply_process_fault(f.action, onboards[f.boat])
+                events.append({"t_s": now, "boat": f.boat, "action": f.action})
+                if progress:
+                    progress(f"  t={now:6.1f} s  {f.action} {f.boat}")
+            if progress and now >= next_report:
+                progress(f"  [{r.variant}] t={now:6.1f} s / {cfg.duration_s:.0f} s")
+                next_report += 50.0
+            for b, child in onboards.items():
+                code = child.proc.poll() if child.proc is not None else None
+                faulted = any(e["boat"] == b for e in events)
+                if code not in (None, 0) and not faulted:
+                    raise RuntimeError(
+                        f"rig: usv-onboard for {b} exited with {code}; see {child.log_path}"
+                    )
+            time.sleep(0.02)
+        clock.close()
+    finally:
+        codes = {b: c.stop() for b, c in onboards.items()}
+        serve_code = serve.stop()
+        shutil.rmtree(work, ignore_errors=True)
+    wall = time.monotonic() - wall0
+    if serve_code != 0:
+        raise RuntimeError(f"rig: usv-hil serve exited with {serve_code}; see {serve.log_path}")
+    boats = {}
+    for b in cfg.boats:
+        trace = trace_from_truth(r, load_truth(out_dir / f"truth_{b}.csv"))
+        trace.to_csv(out_dir / f"{r.variant}_{b}.csv")
+        boats[b] = compute_metrics(
+            trace, cfg.settle_band_m, (cfg.steady_start_s, cfg.steady_end_s)
+        ).to_dict()
+    serve_stats = (
+        json.loads((out_dir / "serve.json").read_text())
+        if (out_dir / "serve.json").exists()
+        else {}
+    )
+    return {
+        "sim_time_s": cfg.duration_s,
+        "wall_time_s": wall,
+        "real_time_factor": cfg.duration_s / wall if wall > 0 else math.inf,
+        "config": to_plain(cfg) | {"plant_params": to_plain(r.plant)},
+        "boats": boats,
+        "exit_codes": {"serve": serve_code, **codes},
+        "events": events,
+        "serve": serve_stats,
+    }
+
+
+def _apply_process_fault(action: str, child: Child) -> None:
+    if action == "kill":
+        child.signal(signal.SIGKILL)
+    elif action == "stop":
+        child.signal(signal.SIGSTOP)
+    elif action == "cont":
+        child.signal(signal.SIGCONT)
+    elif action == "restart":
+        child.stop(grace_s=0.0) if child.alive() else None
+        child.start()
+
+
+def rig_main(
+    scenario: str,
+    out: str,
+    variant: str | None,
+    speed: float | None = None,
+    progress: Progress | None = print,
+) -> int:
+    try:
+        resolved = resolve(scenario, variant)
+        if speed is not None:
+            resolved = [with_speed(r, speed) for r in resolved]
+    except ConfigError as exc:
+        print(f"usv-hil: config error: {exc}", file=sys.stderr)
+        return 2
+    out_dir = Path(out)
+    runs = {}
+    for r in resolved:
+        if progress:
+            progress(
+                f"{r.config.name} / {r.variant}: rig, {len(r.config.boats)} boat(s), "
+                f"{r.config.duration_s:.0f} s"
+            )
+        runs[r.variant] = run_variant(r, out_dir / r.variant, progress)
+        if progress:
+            for b, m in runs[r.variant]["boats"].items():
+                progress("  " + b + ": " + ", ".join(f"{k}={v}" for k, v in m.items()))
+    doc = {"scenario": resolved[0].config.name, "runs": runs}
+    (out_dir / "metrics.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
+    if progress:
+        progress(f"wrote {out_dir / 'metrics.json'}")
+    return 0
