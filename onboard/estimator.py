@@ -200,9 +200,11 @@ class EstimatorConfig:
     min_sats: int = integer(default=5, min=0)
     max_eph_m: float = num(default=5.0, gt=0.0, unit="m")
     # Health limits.
-    max_fix_age_s: float = num(default=1.0, gt=0.0, unit="s")
-    max_heading_age_s: float = num(default=0.5, gt=0.0, unit="s")
-    max_gyro_age_s: float = num(default=0.5, gt=0.0, unit="s")
+    # Ages tolerate a lossy link (1 % byte errors lose ~40 % of GPS_RAW_INT frames): the filter
+    # predicts through gaps this long with errors well inside the position limit below.
+    max_fix_age_s: float = num(default=3.0, gt=0.0, unit="s")
+    max_heading_age_s: float = num(default=1.0, gt=0.0, unit="s")
+    max_gyro_age_s: float = num(default=1.0, gt=0.0, unit="s")
     max_position_sigma_m: float = num(default=3.0, gt=0.0, unit="m")
     max_heading_sigma_deg: float = num(default=5.0, gt=0.0, unit="deg")
     # Prediction step: longer intervals are split; a gap above max_gap_s resets.

@@ -366,9 +366,13 @@ class LinkConfig:
     command_rate_hz: float = (
         10.0  # the service's send_command rate; Rover's RC_OVERRIDE_TIME is 3 s
     )
-    # > 2 heartbeat periods: one lost 1 Hz heartbeat must not look like a dead FC. Telemetry
-    # silence (FailsafeConfig.link_timeout_s, 1 s) is the fast link-loss detector.
-    heartbeat_timeout_s: float = 2.5
+    # Several 1 Hz heartbeat periods: lost heartbeats on a lossy link must not look like a dead
+    # FC. Silence of the whole link (FailsafeConfig.link_timeout_s, 1 s) is the fast detector.
+    heartbeat_timeout_s: float = 5.0
+    # Each command frame is sent this many times: on a lossy radio or UART a lost override
+    # leaves the previous thrust applied for a whole period, and the controller's model of the
+    # applied thrust (estimator, thrust-lag extension) goes wrong by it. 2 x 32 bytes at 20 Hz.
+    command_copies: int = 2
     telemetry_rates_hz: Mapping[str, float] = field(default_factory=_default_rates)
     steering_channel: PwmChannel = field(default_factory=PwmChannel)  # RC1
     throttle_channel: PwmChannel = field(default_factory=PwmChannel)  # RC3
@@ -405,6 +409,8 @@ class LinkConfig:
                 fail("telemetry_rates_hz", f"unknown message {name!r}")
             if not (math.isfinite(hz) and 0.0 < hz <= MAX_TELEMETRY_RATE_HZ):
                 fail("telemetry_rates_hz", f"{name}={hz} Hz outside (0, {MAX_TELEMETRY_RATE_HZ}]")
+        if not 1 <= self.command_copies <= 3:
+            fail("command_copies", f"must be 1, 2 or 3, got {self.command_copies}")
         if self.max_messages_per_poll < 1 or self.tx_backlog_max_bytes < 300:
             fail("max_messages_per_poll", "and tx_backlog_max_bytes (>= 300) must be positive")
 

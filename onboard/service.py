@@ -80,6 +80,34 @@ class Recorder:
         self._file.close()
 
 
+class FcTimeMap:
+    """The flight controller's time_boot_ms on the loop clock.
+
+    offset = loop time - boot time, taken as the smallest value seen (a message is never
+    received before it was sent; transport delay only adds), allowed to creep up by 200 ppm
+    for clock drift, and reset when the flight controller reboots (boot time goes back).
+    """
+
+    DRIFT_ALLOWANCE = 2e-4
+
+    def __init__(self) -> None:
+        self._offset_s: float | None = None
+        self._last_boot_ms = 0
+        self._last_now_s = 0.0
+
+    def to_loop(self, time_boot_ms: int, now_s: float) -> float:
+        boot_s = time_boot_ms / 1000.0
+        candidate = now_s - boot_s
+        if self._offset_s is None or time_boot_ms + 1000 < self._last_boot_ms:
+            self._offset_s = candidate
+        else:
+            creep = self.DRIFT_ALLOWANCE * max(now_s - self._last_now_s, 0.0)
+            self._offset_s = min(self._offset_s + creep, candidate)
+        self._last_boot_ms = time_boot_ms
+        self._last_now_s = now_s
+        return min(boot_s + self._offset_s, now_s)
+
+
 @dataclass
 class TickReport:
     mode: Mode
@@ -111,8 +139,9 @@ class Onboard:
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.overruns = 0
         self._applied = (0.0, 0.0)  # thrust actually commanded, for the estimator's prediction
-        self._last_attitude_s: float | None = None
+        self._last_rx_s: float | None = None  # any valid message from the flight controller
         self._last_ingest_s = -math.inf
+        self._fc_time = FcTimeMap()
         self._last_fix_s: float | None = None
         self._last_fix_key: tuple[int, float, float] | None = None
         self._last_velocity: tuple[float, float] | None = None
@@ -129,19 +158,16 @@ class Onboard:
 
         After a stall (ours, or the machine's) a poll returns a backlog; stamping it all with the
         poll's time would compare old headings with the present and gate them out. The flight
-        controller's time_boot_ms orders and spaces the backlog; the newest message is taken
-        as current (a pty or a UART adds well under a tick).
+        controller's time_boot_ms, mapped onto the loop clock (`FcTimeMap`), times each one.
         """
         msgs = self.link.poll(now_s)
-        boot_ms = [m.time_boot_ms for m in msgs if isinstance(m, Attitude | GlobalPosition)]
-        newest_ms = max(boot_ms) if boot_ms else 0
         t_msg = self._last_ingest_s
+        if msgs:
+            self._last_rx_s = now_s
         for msg in msgs:
             if isinstance(msg, Attitude | GlobalPosition):
-                age_s = (newest_ms - msg.time_boot_ms) / 1000.0
-                t_msg = min(max(now_s - age_s, t_msg), now_s)
+                t_msg = max(self._fc_time.to_loop(msg.time_boot_ms, now_s), t_msg)
             if isinstance(msg, Attitude):
-                self._last_attitude_s = now_s
                 self.estimator.predict(t_msg, *self._applied)
                 self.estimator.update_heading(HeadingSample(t_msg, msg.yaw_rad))
                 self.estimator.update_gyro(GyroSample(t_msg, msg.yawspeed_rad_s))
@@ -176,6 +202,7 @@ class Onboard:
         fix = GnssFix(now_s, north, east, vn, ve, True, msg.h_acc_m, sats)
         if self.estimator.update_gnss(fix):
             self._last_fix_s = now_s
+            self._fix_reason = f"no usable fix for {self.cfg.failsafe.gnss_timeout_s:g} s"
         else:
             self._fix_reason = "fix rejected by the estimator"
 
@@ -183,10 +210,10 @@ class Onboard:
         fs = self.cfg.failsafe
         if not on_time:
             return Health(True, True, True, False, "loop stalled past overrun_fault_s")
+        if self._last_rx_s is None or now_s - self._last_rx_s > fs.link_timeout_s:
+            return Health(False, False, False, on_time, "no telemetry")
         if not self.link.fc_alive(now_s):
             return Health(False, False, False, on_time, "no flight-controller heartbeat")
-        if self._last_attitude_s is None or now_s - self._last_attitude_s > fs.link_timeout_s:
-            return Health(False, False, False, on_time, "no telemetry")
         if self._last_fix_s is None or now_s - self._last_fix_s > fs.gnss_timeout_s:
             return Health(True, False, False, on_time, self._fix_reason or "stale fix")
         ok, reason = self.estimator.healthy(now_s)
@@ -226,7 +253,8 @@ class Onboard:
     def _command(self, now_s: float, throttle: float, steering: float) -> None:
         """Thrust (or neutral, in every safe state) at the link's command rate."""
         if now_s - self._last_command_s >= 1.0 / self.cfg.link.command_rate_hz - 1e-6:
-            self.link.send_command(throttle, steering)
+            for _ in range(self.cfg.link.command_copies):
+                self.link.send_command(throttle, steering)
             self._last_command_s = now_s
             self._applied = normalised_to_forces(self.cfg.thrusters, throttle, steering)
 

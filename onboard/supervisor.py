@@ -35,8 +35,13 @@ SAFE_MODES = frozenset(Mode) - {Mode.ACTIVE}
 class FailsafeConfig:
     """Timeouts and thresholds of the failsafes."""
 
+    # Nothing at all from the flight controller for this long: the link is lost.
     link_timeout_s: float = num(default=1.0, gt=0.0, max=30.0, unit="s")
-    gnss_timeout_s: float = num(default=1.0, gt=0.0, max=30.0, unit="s")
+    # No usable fix for this long. Short gaps are bridged by the estimator's prediction: at 5 Hz
+    # a lossy link drops several fixes in a row now and then, and neutral thrust at speed is
+    # not free on a directionally unstable hull (it turns hard). Keep it <= the estimator's
+    # max_fix_age_s.
+    gnss_timeout_s: float = num(default=3.0, gt=0.0, max=30.0, unit="s")
     # GPS_RAW_INT fix_type below this is "no fix" (3 = 3D). Satellite count and eph limits are
     # the estimator's (EstimatorConfig.min_sats, max_eph_m): one place decides what a fix is worth.
     min_fix_type: int = integer(default=3, min=2, max=6)

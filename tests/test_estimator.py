@@ -354,10 +354,11 @@ def test_outage_of_10s_then_recovery() -> None:
         f"\n[10 s GNSS outage] max pos error in outage {run.max_abs('pos', 150.0, 160.5):.3f} m, "
         f"after recovery (t >= 170 s) RMS {run.rms('pos', 170.0):.3f} m"
     )
-    # Last fix before the outage at 149.8 s; stale 1 s later, until the first fix at 160 s.
-    stale = [(t, why) for t, ok, why in run.health if 150.85 <= t < 160.0]
+    # Last fix before the outage at 149.8 s; stale max_fix_age_s later, until the fix at 160 s.
+    age = EstimatorConfig().max_fix_age_s
+    stale = [(t, why) for t, ok, why in run.health if 149.85 + age <= t < 160.0]
     assert stale and all(why.startswith("stale fix") for _, why in stale)
-    assert all(ok for t, ok, _ in run.health if 100.0 <= t < 150.8 or t >= 160.0)
+    assert all(ok for t, ok, _ in run.health if 100.0 <= t < 149.8 + age or t >= 160.0)
     # Dead reckoning on the model and the gyro: the error stays bounded through the outage.
     assert run.max_abs("pos", 150.0, 160.5) <= 1.0
     assert run.rms("pos", 170.0) <= POSITION_RMS_TOL_M

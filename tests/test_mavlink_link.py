@@ -253,7 +253,7 @@ def test_fc_reboot_makes_the_link_ask_for_its_rates_again(rig_factory: Any) -> N
     rig.until(lambda: not rig.link.rates_pending and rig.link.fc_alive(rig.t), 5.0)
     rig.emu.reboot(rig.t)
     rig.emu.muted = True  # a reboot takes seconds; nothing comes out meanwhile
-    rig.until(lambda: not rig.link.fc_alive(rig.t), 3.0)
+    rig.until(lambda: not rig.link.fc_alive(rig.t), rig.link.cfg.heartbeat_timeout_s + 1.0)
     assert rig.emu.stream_interval_s("ATTITUDE") == 1.0
     rig.emu.muted = False
     rig.until(lambda: rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.05), 5.0)

@@ -60,3 +60,25 @@ variants:
   noisy-mismatch:
     settle_band_m: 0.75
     plant: {scale: {d11: 1.10, m22: 1.05}}
+  # Faults, each on top of `noisy`, injected in the emulator or on the link's bytes, never
+  # inside usv-onboard. "Recovers" means settled again within 60 s of the cause clearing.
+  fault-telemetry-stop:           # neutral within 1.5 s, recovers
+    settle_band_m: 0.75
+    duration_s: 220
+    hil: {faults: [{kind: telemetry_stop, start_s: 120, duration_s: 5}]}
+  fault-gnss-dropout:             # safe state, recovers
+    settle_band_m: 0.75
+    duration_s: 230
+    hil: {faults: [{kind: gnss_dropout, start_s: 120, duration_s: 10}]}
+  fault-corrupt-bytes:            # 1 % of bytes both ways plus garbage bursts, whole run
+    settle_band_m: 0.75
+    hil: {faults: [{kind: corrupt_bytes, probability: 0.01, burst_rate_hz: 0.5,
+                    burst_bytes: 64}]}
+  fault-nan-position:             # one NaN fix: dropped and counted
+    settle_band_m: 0.75
+    duration_s: 200
+    hil: {faults: [{kind: nan_position, at_s: 120}]}
+  fault-kill-onboard:             # SIGKILL: the emulator neutralises within 3.5 s
+    settle_band_m: 0.75
+    duration_s: 140
+    hil: {process_faults: [{boat: usv1, at_s: 120, action: kill}]}

@@ -1,0 +1,165 @@
+"""One boat end to end with real processes: `usv-hil serve` + `usv-onboard` over a real pty.
+
+Issue #3's checks. Each run starts the emulator and a real `usv-onboard` process, on the rig's
+clock at 10x; times are simulated seconds; every figure is scored from the emulator's truth.
+Runs with real processes are not bit-for-bit repeatable, so the thresholds are the issue's,
+with fixed seeds. CI runs this subset; `usv-hil rig config/scenarios/hil-straight.yaml` runs all.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from hil.metrics import compute_metrics
+from hil.rig import load_truth, run_variant, trace_from_truth
+from hil.scenario import ResolvedScenario, resolve
+from hil.sim import run as sim_run
+
+ROOT = Path(__file__).resolve().parents[1]
+HIL_STRAIGHT = ROOT / "config" / "scenarios" / "hil-straight.yaml"
+
+pytestmark = pytest.mark.rig
+
+
+def _variant(name: str) -> ResolvedScenario:
+    return resolve(HIL_STRAIGHT, name)[0]
+
+
+def _rig(
+    tmp_path_factory: pytest.TempPathFactory, name: str
+) -> tuple[ResolvedScenario, Path, dict[str, Any]]:
+    r = _variant(name)
+    out = tmp_path_factory.mktemp(name)
+    doc = run_variant(r, out, progress=None)
+    return r, out, doc
+
+
+def _truth(r: ResolvedScenario, out: Path) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    truth = load_truth(out / "truth_usv1.csv")
+    return truth, trace_from_truth(r, truth).y_e_m
+
+
+def _settled_after(t: np.ndarray, y_e: np.ndarray, t_from: float, band: float) -> float | None:
+    """The earliest time after t_from from which |y_e| stays inside the band to the end."""
+    outside = np.nonzero((t >= t_from) & (np.abs(y_e) >= band))[0]
+    if len(outside) == 0:
+        return t_from
+    last = outside[-1]
+    return None if last == len(t) - 1 else float(t[last + 1])
+
+
+def _onboard_counters(out: Path) -> str:
+    return (out / "onboard_usv1.log").read_text()
+
+
+@pytest.fixture(scope="module")
+def noisy(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[ResolvedScenario, Path, dict[str, Any]]:
+    return _rig(tmp_path_factory, "noisy")
+
+
+def test_ideal_link_adds_no_error(tmp_path_factory: pytest.TempPathFactory) -> None:
+    r, _, doc = _rig(tmp_path_factory, "ideal")
+    rig = doc["boats"]["usv1"]
+    sim = compute_metrics(
+        sim_run(r).traces["usv1"], r.config.settle_band_m, (r.config.steady_start_s, None)
+    )
+    assert sim.cross_track_rms_m is not None and sim.settle_time_s is not None
+    assert abs(rig["cross_track_rms_m"] - sim.cross_track_rms_m) <= 0.05
+    assert abs(rig["cross_track_max_m"] - sim.cross_track_max_m) <= 0.05  # type: ignore[operator]
+    assert rig["settle_time_s"] == pytest.approx(sim.settle_time_s, rel=0.10)
+
+
+def test_noisy_meets_thresholds(noisy: tuple[ResolvedScenario, Path, dict[str, Any]]) -> None:
+    _, _out, doc = noisy
+    m = doc["boats"]["usv1"]
+    assert m["settle_time_s"] is not None and m["settle_time_s"] <= 90.0
+    assert m["cross_track_rms_m"] <= 0.35
+    assert m["heading_err_rms_deg"] <= 1.0
+    assert m["speed_err_rms_mps"] <= 0.1
+    assert m["peak_thrust_n"] <= 20.0 + 1e-9 and m["peak_torque_nm"] <= 20.0 + 1e-9
+    assert doc["exit_codes"]["usv1"] == 0  # SIGTERM at the end: neutral, close, exit 0
+
+
+def test_tlog_holds_the_overrides_sent(
+    noisy: tuple[ResolvedScenario, Path, dict[str, Any]],
+) -> None:
+    _, out, _ = noisy
+    (tlog,) = out.glob("records/usv1-*/mavlink.tlog")
+    log = mavutil.mavlink_connection(str(tlog))
+    overrides = 0
+    while (msg := log.recv_match(type="RC_CHANNELS_OVERRIDE")) is not None:
+        overrides += 1
+        assert 1100 <= msg.chan1_raw <= 1900 and 1100 <= msg.chan3_raw <= 1900
+    assert overrides > 0.9 * 20 * 300  # 20 Hz for 300 s, minus the start-up
+
+
+def test_fault_telemetry_stop(tmp_path_factory: pytest.TempPathFactory) -> None:
+    r, out, _ = _rig(tmp_path_factory, "fault-telemetry-stop")
+    truth, y_e = _truth(r, out)
+    t = truth["t_s"]
+    start, end = 120.0, 125.0
+    neutral = (t >= start + 1.5) & (t <= end)
+    assert np.all(truth["throttle"][neutral] == 0.0) and np.all(truth["steering"][neutral] == 0.0)
+    assert np.all(truth["telemetry_muted"][(t > start + 0.1) & (t < end - 0.1)] == 1)
+    settled = _settled_after(t, y_e, end, r.config.settle_band_m)
+    assert settled is not None and settled <= end + 60.0
+    assert "link-lost" in (out / "statustext_usv1.log").read_text()
+
+
+def test_fault_gnss_dropout(tmp_path_factory: pytest.TempPathFactory) -> None:
+    r, out, _ = _rig(tmp_path_factory, "fault-gnss-dropout")
+    truth, y_e = _truth(r, out)
+    t = truth["t_s"]
+    start, end = 120.0, 130.0
+    safe = (t >= start + r.config.onboard.get("failsafe", {}).get("gnss_timeout_s", 3.0) + 0.5) & (
+        t <= end
+    )
+    assert np.all(truth["throttle"][safe] == 0.0) and np.all(truth["steering"][safe] == 0.0)
+    settled = _settled_after(t, y_e, end, r.config.settle_band_m)
+    assert settled is not None and settled <= end + 60.0
+    assert "gnss-lost" in (out / "statustext_usv1.log").read_text()
+
+
+def test_fault_corrupt_bytes_still_meets_noisy(tmp_path_factory: pytest.TempPathFactory) -> None:
+    _, _out, doc = _rig(tmp_path_factory, "fault-corrupt-bytes")
+    m = doc["boats"]["usv1"]
+    assert doc["serve"]["boats"]["usv1"]["corruptions_injected"] > 0
+    assert m["settle_time_s"] is not None and m["settle_time_s"] <= 90.0
+    assert m["cross_track_rms_m"] <= 0.35
+    assert m["heading_err_rms_deg"] <= 1.0
+    assert m["speed_err_rms_mps"] <= 0.1
+    assert doc["exit_codes"]["usv1"] == 0  # no crash
+
+
+def test_fault_nan_position_dropped_and_counted(tmp_path_factory: pytest.TempPathFactory) -> None:
+    r, out, _doc = _rig(tmp_path_factory, "fault-nan-position")
+    log = _onboard_counters(out)
+    drops = re.findall(r"'drop_invalid_(?:GPS_RAW_INT|GLOBAL_POSITION_INT)': (\d+)", log)
+    assert drops and sum(int(d) for d in drops) >= 1
+    truth, y_e = _truth(r, out)
+    t = truth["t_s"]
+    assert np.max(np.abs(y_e[t >= 100.0])) < r.config.settle_band_m  # never reached the law
+
+
+def test_fault_onboard_killed_emulator_neutralises(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    _, out, doc = _rig(tmp_path_factory, "fault-kill-onboard")
+    assert doc["events"] and doc["events"][0]["action"] == "kill"
+    t_kill = doc["events"][0]["t_s"]
+    truth = load_truth(out / "truth_usv1.csv")
+    t = truth["t_s"]
+    after = t >= t_kill + 3.5
+    assert np.any(after)
+    assert np.all(truth["throttle"][after] == 0.0) and np.all(truth["steering"][after] == 0.0)
+    assert np.all(truth["override_active"][after] == 0)
+    json.dumps(doc, default=str)  # the record of the run stays serialisable
