@@ -268,12 +268,17 @@ def _pwm_from_angle(scaled: float, servo: ServoParams, high_out: float) -> int:
     return int(servo.trim_us - (-scaled) * (servo.trim_us - servo.min_us) / high_out)
 
 
+_MAX_INBOX = 1000
+
+
 class FlightControllerEmulator:
     """Sans-I/O Rover: :meth:`receive` bytes, :meth:`tick` for telemetry bytes,
     :meth:`outputs` for what the motors get. Time is always passed in."""
 
     def __init__(self, cfg: EmulatorConfig, boot_time_s: float = 0.0) -> None:
         self.cfg = cfg
+        # NAMED_VALUE_FLOAT and STATUSTEXT received from the companion, for the caller to drain.
+        self.inbox: list[Any] = []
         self.counters: dict[str, int] = {}
         self.muted = False
         self._reset(boot_time_s)
@@ -421,6 +426,12 @@ class FlightControllerEmulator:
                     msg.command, result, 0, 0, src_sys, msg.get_srcComponent()
                 )
             )
+        elif mtype in ("NAMED_VALUE_FLOAT", "STATUSTEXT"):
+            # What a ground station would show; the rig records it (bounded, never blocks).
+            if len(self.inbox) < _MAX_INBOX:
+                self.inbox.append(msg)
+            else:
+                self._count("inbox_full")
         elif mtype == "SET_MODE":
             result = self._set_mode(msg.base_mode, msg.custom_mode)
             self._send(

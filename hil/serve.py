@@ -89,7 +89,6 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     *TRACKED_VALUES,
 )
 
-_MAX_TAP_BUFFER_BYTES = 4096
 _STATUSTEXT_CHUNK = 50
 _MAX_STATUSTEXT_CHUNKS = 8
 _FIX_3D = 3
@@ -142,16 +141,10 @@ def forces_from_outputs(cfg: ThrusterConfig, out: ActuatorOutputs) -> tuple[floa
 
 
 class _MessageTap:
-    """NAMED_VALUE_FLOAT and STATUSTEXT out of the bytes the emulator received.
-
-    The emulator does not expose them, so the same bytes are scanned again here, resynchronising
-    one byte after any bad frame (pymavlink's parser can let a stray start byte swallow the
-    frames behind it). Never raises on data.
-    """
+    """The latest NAMED_VALUE_FLOAT values and whole STATUSTEXTs among what the emulator received
+    (its inbox), as a ground station would show them."""
 
     def __init__(self) -> None:
-        self._buf = bytearray()
-        self._decoder: Any = mavlink2.MAVLink(None)
         self.values: dict[str, float] = {}
         self.counters: dict[str, int] = {}
         self._chunks: dict[tuple[int, int, int], list[str]] = {}
@@ -159,70 +152,20 @@ class _MessageTap:
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
-    def feed(self, data: bytes) -> list[tuple[int, int, str]]:
+    def take(self, msgs: list[Any]) -> list[tuple[int, int, str]]:
         """Update the latest values; return completed STATUSTEXTs (severity, src_system, text)."""
         texts: list[tuple[int, int, str]] = []
-        if not data:
-            return texts
-        self._buf += data
-        try:
-            for msg in self._frames():
-                mtype = msg.get_type()
-                if mtype == "NAMED_VALUE_FLOAT":
-                    name = str(msg.name).rstrip("\x00")
-                    if name in TRACKED_VALUES:
-                        self.values[name] = float(msg.value)
-                        self._count("named_value_float")
-                elif mtype == "STATUSTEXT":
-                    text = self._statustext(msg)
-                    if text is not None:
-                        texts.append(text)
-        except Exception:
-            self._count("internal_error")
-            self._buf.clear()
-        if len(self._buf) > _MAX_TAP_BUFFER_BYTES:
-            self._buf.clear()
+        for msg in msgs:
+            if msg.get_type() == "NAMED_VALUE_FLOAT":
+                name = str(msg.name).rstrip("\x00")
+                if name in TRACKED_VALUES:
+                    self.values[name] = float(msg.value)
+                    self._count("named_value_float")
+            else:
+                text = self._statustext(msg)
+                if text is not None:
+                    texts.append(text)
         return texts
-
-    def _frames(self) -> Any:
-        buf = self._buf
-        i = 0
-        try:
-            while True:
-                n = len(buf)
-                starts = [k for k in (buf.find(0xFD, i), buf.find(0xFE, i)) if k >= 0]
-                if not starts:
-                    i = n
-                    return
-                i = min(starts)
-                if buf[i] == 0xFD:
-                    if n - i < 3:
-                        return
-                    incompat = buf[i + 2]
-                    if incompat & ~mavlink2.MAVLINK_IFLAG_SIGNED:
-                        i += 1
-                        continue
-                    signed = incompat & mavlink2.MAVLINK_IFLAG_SIGNED
-                    total = 12 + buf[i + 1] + (13 if signed else 0)
-                else:
-                    if n - i < 2:
-                        return
-                    total = 8 + buf[i + 1]
-                if n - i < total:
-                    return
-                try:
-                    msg = self._decoder.decode(bytearray(buf[i : i + total]))
-                except Exception:
-                    self._count("bad_frames")
-                    i += 1
-                    continue
-                if isinstance(msg, mavlink2.MAVLink_unknown):
-                    i += 1  # no CRC_EXTRA to check it by: do not trust its length
-                    continue
-                i += total
-                yield msg
-        finally:
-            del buf[:i]
 
     def _statustext(self, msg: Any) -> tuple[int, int, str] | None:
         text = str(msg.text).rstrip("\x00")
@@ -325,7 +268,8 @@ class _Boat:
         data = self.link.read()
         if data:
             self.emulator.receive(data, t_s)
-            for severity, src, text in self.tap.feed(data):
+            inbox, self.emulator.inbox = self.emulator.inbox, []
+            for severity, src, text in self.tap.take(inbox):
                 clean = text.replace("\t", " ").replace("\n", " ").replace("\r", " ")
                 self.statustext.write(f"{t_s:.3f}\t{severity}\t{src}\t{clean}\n")
         self.outputs = self.emulator.outputs(t_s)
