@@ -13,6 +13,7 @@ holds neutral until the loop is on time again.
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import math
 import os
@@ -142,6 +143,8 @@ class Onboard:
         self._last_rx_s: float | None = None  # any valid message from the flight controller
         self._last_ingest_s = -math.inf
         self._fc_time = FcTimeMap()
+        self._read_done = time.perf_counter()
+        self.read_to_write_s = math.nan  # newest telemetry read -> command written, this tick
         self._last_fix_s: float | None = None
         self._last_fix_key: tuple[int, float, float] | None = None
         self._last_velocity: tuple[float, float] | None = None
@@ -161,6 +164,7 @@ class Onboard:
         controller's time_boot_ms, mapped onto the loop clock (`FcTimeMap`), times each one.
         """
         msgs = self.link.poll(now_s)
+        self._read_done = time.perf_counter()
         t_msg = self._last_ingest_s
         if msgs:
             self._last_rx_s = now_s
@@ -255,6 +259,7 @@ class Onboard:
         if now_s - self._last_command_s >= 1.0 / self.cfg.link.command_rate_hz - 1e-6:
             for _ in range(self.cfg.link.command_copies):
                 self.link.send_command(throttle, steering)
+            self.read_to_write_s = time.perf_counter() - self._read_done
             self._last_command_s = now_s
             self._applied = normalised_to_forces(self.cfg.thrusters, throttle, steering)
 
@@ -327,6 +332,28 @@ class Onboard:
             self.link.send_neutral()
 
 
+class LoopStats:
+    """Per-tick timing of the loop, summarised at exit (the bench/ figures come from here)."""
+
+    def __init__(self, capacity: int = 200_000) -> None:
+        self._rows: list[tuple[float, float, float]] = []
+        self._capacity = capacity
+
+    def add(self, lateness_s: float, compute_s: float, read_to_write_s: float) -> None:
+        if len(self._rows) < self._capacity:
+            self._rows.append((lateness_s, compute_s, read_to_write_s))
+
+    def summary(self) -> dict[str, float]:
+        out: dict[str, float] = {"ticks": float(len(self._rows))}
+        for i, name in enumerate(("period_error_ms", "tick_compute_us", "read_to_write_ms")):
+            scale = 1e6 if name.endswith("_us") else 1e3
+            values = sorted(r[i] * scale for r in self._rows if math.isfinite(r[i]))
+            if values:
+                out[f"{name}_median"] = values[len(values) // 2]
+                out[f"{name}_p99"] = values[min(len(values) - 1, int(0.99 * len(values)))]
+        return out
+
+
 def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
     """The service loop. Returns the process exit code."""
     cfg = ship.config
@@ -353,6 +380,7 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
     period = onboard.period_s
     fault_late_s = cfg.failsafe.overrun_fault_s
     t_next = clock.now_s()
+    stats = LoopStats()
     code = 0
     try:
         while not stop.is_set():
@@ -372,7 +400,10 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
                         onboard.overruns, late * 1e3, missed,
                     )  # fmt: skip
                 t_next += missed * period
+            t0 = time.perf_counter()
+            onboard.read_to_write_s = math.nan
             onboard.step(now, on_time)
+            stats.add(late, time.perf_counter() - t0, onboard.read_to_write_s)
             clock.tick_done(now)
             t_next += period
     except Exception:
@@ -383,6 +414,7 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
         link.close()
         if recorder is not None:
             recorder.close()
+        log.info("loop stats %s", json.dumps(stats.summary()))
         log.info(
             "stopped: overruns %d, link counters %s, estimator %s",
             onboard.overruns, dict(link.counters), onboard.estimator.counters(),

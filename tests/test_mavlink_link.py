@@ -367,8 +367,10 @@ def test_statustext_and_named_float_go_out(rig_factory: Any) -> None:
     rig = rig_factory()
     rig.link.send_statustext(mavlink2.MAV_SEVERITY_WARNING, "fence margin breach " * 5)
     rig.link.send_named_float("xte_m", 1.25, 1234)
-    rig.until(lambda: rig.emu.counters.get("rx_ignored_NAMED_VALUE_FLOAT", 0) == 1, 1.0)
-    assert rig.emu.counters["rx_ignored_STATUSTEXT"] == 3  # 2 full chunks + terminator
+    rig.until(lambda: rig.emu.counters.get("rx_NAMED_VALUE_FLOAT", 0) == 1, 1.0)
+    assert rig.emu.counters["rx_STATUSTEXT"] == 3  # 2 full chunks + terminator
+    named = [m for m in rig.emu.inbox if m.get_type() == "NAMED_VALUE_FLOAT"]
+    assert named and named[0].name == "xte_m" and named[0].value == pytest.approx(1.25)
     with pytest.raises(ValueError):
         rig.link.send_named_float("much_too_long", 1.0, 0)
 
