@@ -8,12 +8,16 @@ Prints, as a table, for `usv-onboard` on the monotonic clock (the emulator at re
   the same run that only reads the same stream (same rates, same pymavlink parser);
 - the rig's real-time factor on the 300 s straight scenario (`noisy`), at a requested 30x.
 
+The loop runs SCHED_FIFO (priority 50), as it should on the vessel computer: on this machine
+the normal scheduler stalls a process for tens of milliseconds now and then.
+
 Targets on this machine: p99 period error <= 2 ms at 50 Hz, median read-to-write <= 2 ms, CPU
 <= 5 % of one core at 20 Hz, rig >= 10x for one boat. Usage: `python bench/bench_onboard.py`.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import re
@@ -35,6 +39,7 @@ from onboard.schema import deep_merge
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "config" / "scenarios" / "hil-straight.yaml"
 RUN_S = 40.0
+REALTIME_PRIORITY = 50  # as the systemd unit will run it (CPUSchedulingPolicy=fifo)
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 BASELINE_READER = r"""
@@ -69,7 +74,7 @@ def _wait(path: Path, timeout_s: float) -> None:
         time.sleep(0.01)
 
 
-def realtime_run(rate_hz: float, work: Path) -> dict[str, float]:
+def realtime_run(rate_hz: float, work: Path, records: bool = True) -> dict[str, float]:
     """The emulator at 1x with two boats: usv-onboard on usv1, the baseline reader on usv2."""
     base, _ = load_scenario(SCENARIO)
     over: dict[str, Any] = {
@@ -87,6 +92,8 @@ def realtime_run(rate_hz: float, work: Path) -> dict[str, float]:
     links, clock = work / f"links{rate_hz:.0f}", work / f"clock{rate_hz:.0f}"
     ship = ship_file_for(r, "usv1", links, clock, work / "records")
     ship["clock"] = {"source": "monotonic"}
+    ship["loop"] = {**ship["loop"], "realtime_priority": REALTIME_PRIORITY}
+    ship["records"] = {**ship["records"], "tlog": records, "csv": records}
     ship_path = work / f"ship{rate_hz:.0f}.yaml"
     ship_path.write_text(yaml.safe_dump(ship))
     log_path = work / f"onboard{rate_hz:.0f}.log"
@@ -134,10 +141,13 @@ def rig_factor(work: Path) -> float:
     return float(doc["real_time_factor"])
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--no-records", action="store_true", help="no .tlog or CSV (diagnosis)")
+    args = parser.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="usv-bench-"))
-    s20 = realtime_run(20.0, work)
-    s50 = realtime_run(50.0, work)
+    s20 = realtime_run(20.0, work, not args.no_records)
+    s50 = realtime_run(50.0, work, not args.no_records)
     rig = rig_factor(work)
     rows = [
         ("period error median [ms] @20 Hz", s20.get("period_error_ms_median"), None),

@@ -20,7 +20,7 @@ from onboard.estimator import EstimatorConfig
 from onboard.geo import GeoDatum, LocalFrame
 from onboard.mavlink_link import LinkConfig
 from onboard.path import PathSpec
-from onboard.schema import ConfigError, build, load_yaml_file, num
+from onboard.schema import ConfigError, build, integer, load_yaml_file, num
 from onboard.supervisor import FailsafeConfig
 from onboard.thrusters import ThrusterConfig, achievable_limits
 from onboard.vessel import VesselParams
@@ -57,6 +57,9 @@ class LoopConfig:
     rate_hz: float = num(default=20.0, min=10.0, max=50.0, unit="Hz")
     status_rate_hz: float = num(default=2.0, min=0.1, max=10.0, unit="Hz")  # NAMED_VALUE_FLOAT
     heading_report_rate_hz: float = num(default=5.0, min=0.0, max=20.0, unit="Hz")  # psi_d
+    # SCHED_FIFO priority for the loop (1-99; 0 = the normal scheduler). Needs CAP_SYS_NICE
+    # (systemd: CPUSchedulingPolicy=fifo); without it the loop says so and runs normally.
+    realtime_priority: int = integer(default=0, min=0, max=99)
 
 
 @dataclass(frozen=True)

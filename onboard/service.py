@@ -377,6 +377,12 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
         cfg.loop.rate_hz,
         cfg.link.device,
     )
+    if cfg.loop.realtime_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.loop.realtime_priority))
+            log.info("loop runs SCHED_FIFO priority %d", cfg.loop.realtime_priority)
+        except (PermissionError, OSError) as exc:
+            log.warning("cannot set SCHED_FIFO priority (%s): normal scheduling", exc)
     period = onboard.period_s
     fault_late_s = cfg.failsafe.overrun_fault_s
     t_next = clock.now_s()
