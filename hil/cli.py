@@ -25,6 +25,12 @@ def main(argv: list[str] | None = None) -> int:
     srv.add_argument("--link-dir", required=True, help="directory for the <boat>.pty links")
     srv.add_argument("--clock", required=True, help="shared clock file to publish sim time in")
     srv.add_argument("--speed", type=float, help="sim seconds per wall second (default: hil)")
+    srv.add_argument(
+        "--wait-onboard-s",
+        type=float,
+        default=0.0,
+        help="hold t = 0 up to this many wall seconds until every onboard process runs",
+    )
     rig = sub.add_parser(
         "rig", help="real processes: the emulator and one usv-onboard per boat, on the rig clock"
     )
@@ -98,7 +104,10 @@ def _serve(args: argparse.Namespace) -> int:
         )
 
     try:
-        result = serve(scenario, Path(args.out), link_dir, Path(args.clock), stop, ready)
+        result = serve(
+            scenario, Path(args.out), link_dir, Path(args.clock), stop, ready,
+            wait_for_onboard_s=args.wait_onboard_s,
+        )  # fmt: skip
     except OSError as exc:  # a link path taken by a real file, an unwritable directory, ...
         print(f"usv-hil serve: {exc}", file=sys.stderr)
         return 1

@@ -193,7 +193,7 @@ def run_variant(
         "serve",
         [sys.executable, "-m", "hil.cli", "serve", str(r.source), "--variant", r.variant,
          "--out", str(out_dir), "--link-dir", str(link_dir), "--clock", str(clock_path),
-         "--speed", str(cfg.hil.speed_factor)],
+         "--speed", str(cfg.hil.speed_factor), "--wait-onboard-s", "60"],
         out_dir / "serve.log",
     )  # fmt: skip
     onboards = {

@@ -407,6 +407,7 @@ def serve(
     clock_path: Path,
     stop: threading.Event | None = None,
     ready: Callable[[], None] | None = None,
+    wait_for_onboard_s: float = 0.0,
 ) -> ServeResult:
     """Run the emulator for the scenario's duration, or until ``stop`` is set.
 
@@ -445,6 +446,13 @@ def serve(
             b.transmit(0.0)
         if ready is not None:
             ready()
+        if wait_for_onboard_s > 0.0:
+            # The scenario starts when the autopilots do (a boat at sea does not drift for the
+            # seconds its computer takes to boot): hold t = 0 until each has ticked once.
+            deadline = time.monotonic() + wait_for_onboard_s
+            while not all(f.started() for f in followers) and time.monotonic() < deadline:
+                if stop.wait(0.01):
+                    break
         wall0 = time.perf_counter()
         next_flush_s = 1.0
         k = 0

@@ -195,6 +195,10 @@ class AckFollower:
         self._last_change_wall = time.monotonic()
         return True
 
+    def started(self) -> bool:
+        """The onboard process has created its ack file, i.e. its loop is running."""
+        return self._reader is not None or self._open()
+
     def wait_until(self, t_s: float, lead_s: float) -> None:
         if self._reader is None and not self._open():
             return

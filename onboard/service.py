@@ -153,6 +153,7 @@ class Onboard:
         self._last_status_s = -math.inf
         self._last_heading_report_s = -math.inf
         self._last_command_s = -math.inf
+        self._last_wait_log_s = -math.inf
 
     # ---- inputs ----------------------------------------------------------------------------
 
@@ -229,6 +230,10 @@ class Onboard:
         self._ingest(now_s)
         health = self._health(now_s, on_time)
         transition = self.supervisor.update(now_s, health)
+        if self.supervisor.mode is Mode.STARTING and now_s - self._last_wait_log_s >= 5.0:
+            log.info("starting: waiting for %s", self.supervisor.waiting_for)
+            self.link.send_statustext(SEVERITY_INFO, f"USV starting: {self.supervisor.waiting_for}")
+            self._last_wait_log_s = now_s
         if transition is not None:
             self._announce(transition)
             if transition.new is Mode.ACTIVE:

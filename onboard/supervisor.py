@@ -92,6 +92,7 @@ class Supervisor:
         self.mode = Mode.STARTING
         self._clear_since_s: float | None = None
         self.transitions = 0
+        self.waiting_for = "start-up"  # while STARTING: what the boat is waiting for
 
     @property
     def engaged(self) -> bool:
@@ -113,6 +114,9 @@ class Supervisor:
         cause = _cause(health)
         if cause is not None:
             self._clear_since_s = None
+            if self.mode is Mode.STARTING:
+                self.waiting_for = health.reason or cause.value  # not a failsafe: not yet up
+                return None
             return self._go(t_s, cause, health.reason or cause.value)
         if self.mode is Mode.ACTIVE:
             return None

@@ -13,14 +13,20 @@ OK = Health(True, True, True, True)
 
 def test_engages_when_everything_is_up_and_says_why_not_before() -> None:
     s = Supervisor(FailsafeConfig())
-    tr = s.update(0.0, Health(False, False, False, True, "no flight-controller heartbeat"))
-    assert tr is not None and tr.new is Mode.LINK_LOST and "heartbeat" in tr.reason
-    assert not s.engaged
-    s.update(0.5, Health(True, False, False, True, "no fix yet"))
-    assert s.mode is Mode.GNSS_LOST
-    assert s.update(0.6, OK) is None  # recovery needs the cause clear for recovery_s
-    tr = s.update(1.6, OK)
+    # Start-up is not a failsafe: the boat waits, and says what for.
+    assert (
+        s.update(0.0, Health(False, False, False, True, "no flight-controller heartbeat")) is None
+    )
+    assert s.mode is Mode.STARTING and "heartbeat" in s.waiting_for and not s.engaged
+    assert s.update(0.5, Health(True, False, False, True, "no fix yet")) is None
+    assert s.waiting_for == "no fix yet"
+    tr = s.update(0.6, OK)  # the first all-clear engages at once
     assert tr is not None and tr.new is Mode.ACTIVE and s.engaged
+    tr = s.update(1.0, Health(True, False, True, True, "stale fix"))
+    assert tr is not None and tr.new is Mode.GNSS_LOST
+    assert s.update(1.5, OK) is None  # recovery needs the cause clear for recovery_s
+    tr = s.update(2.6, OK)
+    assert tr is not None and tr.new is Mode.ACTIVE
 
 
 def test_priority_names_the_root_cause() -> None:
