@@ -9,6 +9,7 @@ stalled reader fills it quickly: that is the case the backlog cap is for.
 
 from __future__ import annotations
 
+import abc
 import contextlib
 import errno
 import os
@@ -94,7 +95,25 @@ def _read_fd(fd: int, counters: dict[str, int]) -> bytes:
     return data
 
 
-class PtyTransport:
+class _Closing(abc.ABC):
+    """`with transport:` closes it on every exit path."""
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class PtyTransport(_Closing):
     """A pseudo-terminal pair: the emulator keeps the master, the onboard process opens the
     slave through a stable symlink (e.g. ``/tmp/usv1-fc``) as if it were ``/dev/ttyACM0``."""
 
@@ -163,19 +182,8 @@ class PtyTransport:
                     os.close(fd)
         self._master_fd = self._slave_fd = None
 
-    def __enter__(self) -> Self:
-        return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
-
-class UdpTransport:
+class UdpTransport(_Closing):
     """Datagrams to and from the onboard side. Bind with ``bind``; send to ``remote``, or, when
     it is None, to whoever sent the last datagram (like ``udpin:`` in mavutil)."""
 
@@ -247,19 +255,8 @@ class UdpTransport:
             self._sock.close()
             self._sock = None
 
-    def __enter__(self) -> Self:
-        return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
-
-class SerialTransport:
+class SerialTransport(_Closing):
     """A real serial port (bench cable to a companion computer), via pyserial, non-blocking."""
 
     def __init__(self, device: str, baud: int = 921600, backlog_max_bytes: int = 16384) -> None:
@@ -287,14 +284,3 @@ class SerialTransport:
             with contextlib.suppress(Exception):
                 self._port.close()
             self._fd = None
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
