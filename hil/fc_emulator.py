@@ -45,12 +45,14 @@ out of range saturates), since Rover's integer fields cannot hold NaN.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from onboard.mavframes import FrameScanner
 
 UINT16_MAX = 65535
 INT16_MAX = 32767
@@ -73,7 +75,6 @@ STREAM_IDS: Mapping[str, int] = MappingProxyType(
 )
 _ID_TO_STREAM = {msg_id: name for name, msg_id in STREAM_IDS.items()}
 
-_MAX_RX_BUFFER_BYTES = 4096
 _FLOAT32_MAX = 3.4028234663852886e38
 
 
@@ -291,8 +292,7 @@ class FlightControllerEmulator:
         self._mav: Any = mavlink2.MAVLink(
             self._sink, srcSystem=self.cfg.system_id, srcComponent=self.cfg.component_id
         )
-        self._decoder: Any = mavlink2.MAVLink(None)
-        self._rx_buf = bytearray()
+        self._scanner = FrameScanner(self._count)
         self._statustext_id = 0
         self._override_us = [0] * 18
         self._override_time_s = [0.0] * 18
@@ -333,72 +333,14 @@ class FlightControllerEmulator:
         """Feed raw bytes from the companion. Never raises."""
         try:
             self._count("rx_bytes", len(data))
-            self._rx_buf += data
-            for msg in self._frames():
+            for msg in self._scanner.feed(data):
                 try:
                     self._handle(msg, now_s)
                 except Exception:
                     self._count("rx_handler_error")
-            if len(self._rx_buf) > _MAX_RX_BUFFER_BYTES:
-                self._count("rx_overflow_bytes", len(self._rx_buf))
-                self._rx_buf.clear()
         except Exception:
             self._count("rx_internal_error")
-            self._rx_buf = bytearray()
-
-    def _frames(self) -> Iterator[Any]:
-        """Frames from the receive buffer, resynchronising one byte after any bad frame.
-
-        pymavlink's own parser skips a whole claimed length after a bad frame, which lets one
-        stray start byte swallow the frames behind it; rescanning from the next byte does not.
-        """
-        buf = self._rx_buf
-        i = 0
-        try:
-            while True:
-                n = len(buf)
-                starts = [k for k in (buf.find(0xFD, i), buf.find(0xFE, i)) if k >= 0]
-                if not starts:
-                    self._count("rx_garbage_bytes", n - i)
-                    i = n
-                    return
-                j = min(starts)
-                if j > i:
-                    self._count("rx_garbage_bytes", j - i)
-                i = j
-                if buf[i] == 0xFD:
-                    if n - i < 3:
-                        return
-                    incompat = buf[i + 2]
-                    if incompat & ~mavlink2.MAVLINK_IFLAG_SIGNED:
-                        self._count("rx_bad_frame")
-                        i += 1
-                        continue
-                    total = (
-                        12 + buf[i + 1] + (13 if incompat & mavlink2.MAVLINK_IFLAG_SIGNED else 0)
-                    )
-                else:
-                    if n - i < 2:
-                        return
-                    total = 8 + buf[i + 1]
-                if n - i < total:
-                    return
-                try:
-                    msg = self._decoder.decode(bytearray(buf[i : i + total]))
-                except Exception:
-                    self._count("rx_bad_frame")
-                    i += 1
-                    continue
-                if isinstance(msg, mavlink2.MAVLink_unknown):
-                    # No CRC_EXTRA to check it by: maybe garbage, so do not trust its length.
-                    self._count("rx_unknown")
-                    i += 1
-                    continue
-                i += total
-                self._count("rx_frames")
-                yield msg
-        finally:
-            del buf[:i]
+            self._scanner = FrameScanner(self._count)
 
     def _handle(self, msg: Any, now_s: float) -> None:
         self._update(now_s)

@@ -50,6 +50,7 @@ from typing import Any, BinaryIO, Literal
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from onboard.mavframes import FrameScanner
 from onboard.thrusters import PwmChannel, normalised_to_pwm
 
 UINT16_MAX = 65535
@@ -548,6 +549,7 @@ class FlightControllerLink:
         self._last_reconnect_s: float | None = None
         self._last_time_boot_ms: int | None = None
         self._statustext_id = 0
+        self._scanner = FrameScanner(self._count)
         self.last_command: StickCommand | None = None
 
     # ---- lifecycle -------------------------------------------------------------------------
@@ -633,16 +635,21 @@ class FlightControllerLink:
                     self._service(now_s)
                     return out
             self._flush_tx()
-            for _ in range(self.cfg.max_messages_per_poll):
+            received = 0
+            while received < self.cfg.max_messages_per_poll:
                 try:
-                    msg = self._conn.recv_match(blocking=False)
+                    data = self._conn.recv(4096)
                 except Exception:
                     self._count("read_error")
                     self._maybe_reconnect(now_s)
                     break
-                if msg is None:
+                if not data:
                     break
-                self._handle_rx(msg, now_s, out)
+                # Our own scanner, not mavutil's parser: it resynchronises after a bad frame
+                # instead of letting garbage swallow the good frames behind it (onboard.mavframes).
+                for msg in self._scanner.feed(bytes(data)):
+                    self._handle_rx(msg, now_s, out)
+                    received += 1
             else:
                 self._count("poll_cap_reached")
             self._service(now_s)

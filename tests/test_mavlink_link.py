@@ -350,7 +350,9 @@ def test_garbage_from_the_fc_side_never_raises(rig_factory: Any) -> None:
     n = len(rig.of(Attitude))
     rig.until(lambda: len(rig.of(Attitude)) > n + 5, 3.0)
     assert "internal_error" not in rig.link.counters
-    assert rig.link.counters.get("drop_bad_data", 0) > 0
+    # Counted by the resynchronising scanner (onboard.mavframes): garbage and bad frames.
+    assert rig.link.counters.get("rx_bad_frame", 0) > 0
+    assert rig.link.counters.get("rx_garbage_bytes", 0) > 0
 
 
 def test_messages_from_another_system_are_dropped(rig_factory: Any) -> None:

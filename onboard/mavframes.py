@@ -1,0 +1,77 @@
+"""A MAVLink frame scanner that resynchronises one byte after any bad frame. Sans-I/O.
+
+pymavlink's own parser skips a whole claimed length after a bad frame, so one stray start byte
+with a large length in garbage swallows the good frames behind it (measured on the bench: with
+1 % byte errors and garbage bursts, runs of lost telemetry long enough to trip the 1 s link-loss
+failsafe). Rescanning from the next byte loses only the damaged frame. CRC and CRC_EXTRA are
+checked by pymavlink's decoder; UNKNOWN message ids are dropped (nothing to check them by).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+MAX_BUFFER_BYTES = 65536
+
+
+class FrameScanner:
+    def __init__(self, count: Callable[[str, int], None]) -> None:
+        self._buf = bytearray()
+        self._decoder: Any = mavlink2.MAVLink(None)
+        self._count = count
+
+    def feed(self, data: bytes) -> Iterator[Any]:
+        """Add bytes and yield every complete, valid frame (decoded pymavlink messages)."""
+        self._buf += data
+        if len(self._buf) > MAX_BUFFER_BYTES:
+            self._count("rx_overflow_bytes", len(self._buf))
+            self._buf.clear()
+        buf = self._buf
+        i = 0
+        try:
+            while True:
+                n = len(buf)
+                starts = [k for k in (buf.find(0xFD, i), buf.find(0xFE, i)) if k >= 0]
+                if not starts:
+                    if n > i:
+                        self._count("rx_garbage_bytes", n - i)
+                    i = n
+                    return
+                j = min(starts)
+                if j > i:
+                    self._count("rx_garbage_bytes", j - i)
+                i = j
+                if buf[i] == 0xFD:
+                    if n - i < 3:
+                        return
+                    incompat = buf[i + 2]
+                    if incompat & ~mavlink2.MAVLINK_IFLAG_SIGNED:
+                        self._count("rx_bad_frame", 1)
+                        i += 1
+                        continue
+                    signed = incompat & mavlink2.MAVLINK_IFLAG_SIGNED
+                    total = 12 + buf[i + 1] + (13 if signed else 0)
+                else:
+                    if n - i < 2:
+                        return
+                    total = 8 + buf[i + 1]
+                if n - i < total:
+                    return
+                try:
+                    msg = self._decoder.decode(bytearray(buf[i : i + total]))
+                except Exception:
+                    self._count("rx_bad_frame", 1)
+                    i += 1
+                    continue
+                if isinstance(msg, mavlink2.MAVLink_unknown):
+                    self._count("rx_unknown", 1)
+                    i += 1  # no CRC_EXTRA to check it by: do not trust its length
+                    continue
+                i += total
+                self._count("rx_frames", 1)
+                yield msg
+        finally:
+            del buf[:i]
