@@ -141,7 +141,8 @@ class Onboard:
         self.overruns = 0
         self._applied = (0.0, 0.0)  # thrust actually commanded, for the estimator's prediction
         self._last_rx_s: float | None = None  # any valid message from the flight controller
-        self._last_ingest_s = -math.inf
+        self._last_msg_s = -math.inf  # loop time of the newest timed FC message fed so far
+        self._predicted_s = -math.inf  # the estimator's time
         self._fc_time = FcTimeMap()
         self._read_done = time.perf_counter()
         self.read_to_write_s = math.nan  # newest telemetry read -> command written, this tick
@@ -166,26 +167,36 @@ class Onboard:
         """
         msgs = self.link.poll(now_s)
         self._read_done = time.perf_counter()
-        t_msg = self._last_ingest_s
         if msgs:
             self._last_rx_s = now_s
+        # A frame can arrive a tick late (a damaged length byte holds the scanner until it is
+        # filled); it keeps its own time, older than the filter's, and the estimator's latency
+        # compensation takes it from there. Stamping it "now" compared old headings with the
+        # present and gated them out in turns.
+        t_msg = self._last_msg_s
         for msg in msgs:
             if isinstance(msg, Attitude | GlobalPosition):
                 t_msg = max(self._fc_time.to_loop(msg.time_boot_ms, now_s), t_msg)
             if isinstance(msg, Attitude):
-                self.estimator.predict(t_msg, *self._applied)
+                self._predict_to(t_msg)
                 self.estimator.update_heading(HeadingSample(t_msg, msg.yaw_rad))
                 self.estimator.update_gyro(GyroSample(t_msg, msg.yawspeed_rad_s))
             elif isinstance(msg, GlobalPosition):
                 # The fix's velocity (ArduPilot: its EKF's); GPS_RAW_INT carries the quality.
                 self._last_velocity = (msg.vn_mps, msg.ve_mps)
             elif isinstance(msg, GpsRaw):
-                self.estimator.predict(t_msg, *self._applied)
+                self._predict_to(t_msg)
                 self._on_gps_raw(t_msg, msg)
             elif isinstance(msg, StatusText):
                 log.info("flight controller: %s", msg.text)
-        self._last_ingest_s = now_s
-        self.estimator.predict(now_s, *self._applied)
+        self._last_msg_s = t_msg
+        self._predict_to(now_s)
+
+    def _predict_to(self, t_s: float) -> None:
+        """Advance the estimator (never backwards: older samples are its latency compensation)."""
+        if t_s > self._predicted_s:
+            self.estimator.predict(t_s, *self._applied)
+            self._predicted_s = t_s
 
     def _on_gps_raw(self, now_s: float, msg: GpsRaw) -> None:
         key = (msg.time_usec, msg.lat_deg, msg.lon_deg)
