@@ -49,6 +49,10 @@ SEVERITY_WARNING = 4
 SEVERITY_NOTICE = 5
 SEVERITY_INFO = 6
 
+# GLOBAL_POSITION_INT's velocity belongs to a GPS_RAW_INT fix only if sent within this of it;
+# an older one (its frame lost on a lossy link) would feed the filter a stale velocity.
+_VELOCITY_PAIRING_S = 0.12
+
 RECORD_COLUMNS = (
     "t_s", "fleet_time_s", "mode", "x_m", "y_m", "psi_rad", "u_mps", "v_b_mps", "r_rad_s",
     "vg_x_mps", "vg_y_mps", "current_x_mps", "current_y_mps", "w", "x_e_m", "y_e_m",
@@ -148,7 +152,7 @@ class Onboard:
         self.read_to_write_s = math.nan  # newest telemetry read -> command written, this tick
         self._last_fix_s: float | None = None
         self._last_fix_key: tuple[int, float, float] | None = None
-        self._last_velocity: tuple[float, float] | None = None
+        self._last_velocity: tuple[float, float, float] | None = None  # (t_s, vn, ve)
         self._fix_reason = "no fix yet"
         self._last_heartbeat_s = -math.inf
         self._last_status_s = -math.inf
@@ -183,7 +187,7 @@ class Onboard:
                 self.estimator.update_gyro(GyroSample(t_msg, msg.yawspeed_rad_s))
             elif isinstance(msg, GlobalPosition):
                 # The fix's velocity (ArduPilot: its EKF's); GPS_RAW_INT carries the quality.
-                self._last_velocity = (msg.vn_mps, msg.ve_mps)
+                self._last_velocity = (t_msg, msg.vn_mps, msg.ve_mps)
             elif isinstance(msg, GpsRaw):
                 self._predict_to(t_msg)
                 self._on_gps_raw(t_msg, msg)
@@ -208,9 +212,11 @@ class Onboard:
             self._fix_reason = f"fix type {msg.fix_type} < {self.cfg.failsafe.min_fix_type}"
             return
         north, east = self.ship.frame.to_ned(msg.lat_deg, msg.lon_deg)
-        if self._last_velocity is not None:
-            vn, ve = self._last_velocity
+        vel = self._last_velocity
+        if vel is not None and abs(vel[0] - now_s) <= _VELOCITY_PAIRING_S:
+            vn, ve = vel[1], vel[2]
         elif msg.vel_mps is not None and msg.cog_rad is not None:
+            # GLOBAL_POSITION_INT of this fix lost: the raw fix's own speed and course.
             vn, ve = msg.vel_mps * math.cos(msg.cog_rad), msg.vel_mps * math.sin(msg.cog_rad)
         else:
             vn = ve = math.nan  # position only: the estimator rejects the velocity part
