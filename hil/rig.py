@@ -277,7 +277,7 @@ def _apply_process_fault(action: str, child: Child) -> None:
     elif action == "cont":
         child.signal(signal.SIGCONT)
     elif action == "restart":
-        child.stop(grace_s=0.0) if child.alive() else None
+        child.stop(grace_s=0.0)  # a no-op on a process that is already gone
         child.start()
 
 

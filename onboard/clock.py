@@ -80,6 +80,7 @@ class SharedClockWriter:
         self._map = mmap.mmap(self._fd, CLOCK_RECORD.size)
         self._seq = 0
         self._flags = 0
+        self._last = 0.0
 
     def publish(self, sim_time_s: float) -> None:
         self._seq += 1  # odd: update in progress
@@ -91,7 +92,7 @@ class SharedClockWriter:
 
     def finish(self) -> None:
         self._flags |= FLAG_FINISHED
-        self.publish(getattr(self, "_last", 0.0))
+        self.publish(self._last)
 
     def close(self) -> None:
         self._map.close()

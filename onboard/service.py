@@ -21,7 +21,6 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import IO
@@ -111,14 +110,6 @@ class FcTimeMap:
         self._last_boot_ms = time_boot_ms
         self._last_now_s = now_s
         return min(boot_s + self._offset_s, now_s)
-
-
-@dataclass
-class TickReport:
-    mode: Mode
-    out: TickOutput | None
-    throttle: float
-    steering: float
 
 
 class Onboard:
@@ -229,21 +220,28 @@ class Onboard:
             self._fix_reason = "fix rejected by the estimator"
 
     def _health(self, now_s: float, on_time: bool) -> Health:
+        """Every cause judged on its own; the supervisor ranks them (link first)."""
         fs = self.cfg.failsafe
+        reasons = []
+        link_ok = self._last_rx_s is not None and now_s - self._last_rx_s <= fs.link_timeout_s
+        if not link_ok:
+            reasons.append("no telemetry")
+        elif not self.link.fc_alive(now_s):
+            link_ok = False
+            reasons.append("no flight-controller heartbeat")
+        gnss_ok = self._last_fix_s is not None and now_s - self._last_fix_s <= fs.gnss_timeout_s
+        if not gnss_ok:
+            reasons.append(self._fix_reason)
+        estimator_ok, why = self.estimator.healthy(now_s)
+        if not estimator_ok:
+            reasons.append(why)
         if not on_time:
-            return Health(True, True, True, False, "loop stalled past overrun_fault_s")
-        if self._last_rx_s is None or now_s - self._last_rx_s > fs.link_timeout_s:
-            return Health(False, False, False, on_time, "no telemetry")
-        if not self.link.fc_alive(now_s):
-            return Health(False, False, False, on_time, "no flight-controller heartbeat")
-        if self._last_fix_s is None or now_s - self._last_fix_s > fs.gnss_timeout_s:
-            return Health(True, False, False, on_time, self._fix_reason or "stale fix")
-        ok, reason = self.estimator.healthy(now_s)
-        return Health(True, True, ok, on_time, reason)
+            reasons.append("loop stalled past overrun_fault_s")
+        return Health(link_ok, gnss_ok, estimator_ok, on_time, reasons[0] if reasons else "")
 
     # ---- one tick --------------------------------------------------------------------------
 
-    def step(self, now_s: float, on_time: bool = True) -> TickReport:
+    def step(self, now_s: float, on_time: bool = True) -> None:
         self._ingest(now_s)
         health = self._health(now_s, on_time)
         transition = self.supervisor.update(now_s, health)
@@ -274,7 +272,6 @@ class Onboard:
         self._report(now_s, out)
         if self.recorder is not None:
             self._record(now_s, out, throttle, steering)
-        return TickReport(self.supervisor.mode, out, throttle, steering)
 
     def _command(self, now_s: float, throttle: float, steering: float) -> None:
         """Thrust (or neutral, in every safe state) at the link's command rate."""
