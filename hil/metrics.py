@@ -250,3 +250,65 @@ def compute_metrics(
         peak_torque_nm=float(np.max(np.abs(trace.T_r_nm))),
         peak_yaw_rate_rad_s=float(np.max(np.abs(trace.r_rad_s))),
     )
+
+
+#: A formation has converged once every boat's along-track formation error stays below this.
+FORMATION_CONVERGED_M = 2.0
+
+
+@dataclass(frozen=True)
+class FormationMetrics:
+    """The fleet's figures (issue #4): along-track formation error and closest approach."""
+
+    converge_time_s: float | None
+    along_track_rms_m: float | None
+    along_track_max_m: float | None
+    min_separation_m: float
+
+    def to_dict(self) -> dict[str, float | None]:
+        return {k: (None if v is None else float(v)) for k, v in asdict(self).items()}
+
+
+def formation_errors(xi_m: FloatArray, live: npt.NDArray[np.bool_] | None = None) -> FloatArray:
+    """Formation error of boat j: xi_j minus the mean of xi over the live boats (per tick).
+
+    xi has shape (ticks, boats), xi_j = s_j - a_j (METHOD 6.1-6.2); `live` the same shape (a
+    killed boat is not part of the formation while it is down). A dead boat's error is NaN.
+    """
+    xi = np.asarray(xi_m, dtype=np.float64)
+    mask = np.ones_like(xi, dtype=bool) if live is None else np.asarray(live, dtype=bool)
+    count = np.maximum(mask.sum(axis=1, keepdims=True), 1)
+    mean = np.where(mask, xi, 0.0).sum(axis=1, keepdims=True) / count
+    return np.where(mask, xi - mean, np.nan)
+
+
+def formation_metrics(
+    t_s: FloatArray,
+    xi_m: FloatArray,
+    x_m: FloatArray,
+    y_m: FloatArray,
+    steady_window_s: tuple[float, float | None],
+    live: npt.NDArray[np.bool_] | None = None,
+) -> FormationMetrics:
+    """converge_time_s: earliest time after which every |error| < FORMATION_CONVERGED_M (None if
+    the last tick is out); rms/max over the steady window and the live boats; min_separation_m:
+    the smallest distance between any two boats over the whole run. Arrays are (ticks, boats)."""
+    err = formation_errors(xi_m, live)
+    bad = np.any(np.abs(np.nan_to_num(err, nan=0.0)) >= FORMATION_CONVERGED_M, axis=1)
+    converge = settle_time_s(t_s, bad.astype(np.float64), 0.5)
+    t0, t1 = steady_window_s
+    window = t_s >= t0
+    if t1 is not None:
+        window &= t_s <= t1
+    rms = mx = None
+    steady = err[window]
+    steady = steady[np.isfinite(steady)]
+    if steady.size:
+        rms, mx = _rms(steady), float(np.max(np.abs(steady)))
+    n_boats = xi.shape[1] if (xi := np.asarray(xi_m)).ndim == 2 else 1
+    min_sep = math.inf
+    for i in range(n_boats):
+        for j in range(i + 1, n_boats):
+            d = np.hypot(x_m[:, i] - x_m[:, j], y_m[:, i] - y_m[:, j])
+            min_sep = min(min_sep, float(np.min(d)))
+    return FormationMetrics(converge, rms, mx, min_sep)

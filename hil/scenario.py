@@ -15,6 +15,7 @@ from typing import Any
 from hil.hilspec import HilSpec
 from hil.plant import CurrentConfig, PlantParams
 from onboard.autopilot import AutopilotConfig
+from onboard.formation import FormationSpec
 from onboard.path import PathSpec
 from onboard.schema import ConfigError, build, deep_merge, load_yaml_file, num
 from onboard.vessel import VesselParams
@@ -69,6 +70,8 @@ class ScenarioConfig:
     current: CurrentConfig = field(default_factory=CurrentConfig)
     plant: PlantSpec = field(default_factory=PlantSpec)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+    # The fleet's slots, graph and speed-law gains (METHOD 6); None: every boat on the path itself.
+    formation: FormationSpec | None = None
     hil: HilSpec = field(default_factory=HilSpec)  # `usv-hil serve` only; `sim` ignores it
     # Extra ship-file keys for each boat's `usv-onboard` in the rig (estimator, failsafe, loop);
     # validated when the rig writes and loads the ship files, before anything starts.
@@ -77,6 +80,14 @@ class ScenarioConfig:
     def __post_init__(self) -> None:
         if not self.boats:
             raise ValueError("boats: a scenario needs at least one boat")
+        if self.formation is not None:
+            missing = sorted(set(self.boats) - set(self.formation.slots))
+            extra = sorted(set(self.formation.slots) - set(self.boats))
+            if missing or extra:
+                raise ValueError(
+                    f"formation: slots must name exactly the boats (missing {missing}, "
+                    f"unknown {extra})"
+                )
         for i, pf in enumerate(self.hil.process_faults):
             if pf.boat not in self.boats:
                 raise ValueError(f"hil: process_faults[{i}] names unknown boat {pf.boat!r}")

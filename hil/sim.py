@@ -16,12 +16,20 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.metrics import BoatTrace, compute_metrics
+from hil.metrics import BoatTrace, compute_metrics, formation_metrics
 from hil.plant import Plant, PlantState
 from hil.scenario import ResolvedScenario, resolve
 from onboard.autopilot import Autopilot
 from onboard.estimate import nav_from_body_state
-from onboard.path import build_path, errors, project
+from onboard.formation import (
+    AlongTrack,
+    FormationMember,
+    NeighbourState,
+    along_track,
+    check_offsets_feasible,
+)
+from onboard.path import OffsetPath, build_path, errors, project
+from onboard.path import Path as Track
 from onboard.schema import to_plain
 from onboard.vessel import VesselModel
 
@@ -37,7 +45,7 @@ class RunResult:
     extras: dict[str, dict[str, np.ndarray]]  # per boat: beta_hat, lookahead, u_ref, ...
 
 
-_EXTRA_KEYS = ("beta_hat", "lookahead_m", "u_ref_mps", "psi_r_rad", "v_b_mps", "w")
+_EXTRA_KEYS = ("beta_hat", "lookahead_m", "u_ref_mps", "psi_r_rad", "v_b_mps", "w", "s_m", "xi_m")
 
 
 def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResult:
@@ -45,7 +53,18 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
     cfg = resolved.config
     vessel = VesselModel(resolved.vessel)
     plant = Plant(resolved.plant, cfg.current)
-    path = build_path(cfg.path)
+    reference = build_path(cfg.path)
+    own_paths: dict[str, Track] = dict.fromkeys(cfg.boats, reference)
+    members: dict[str, FormationMember] = {}
+    if cfg.formation is not None:
+        slots = {b: cfg.formation.slot(b) for b in cfg.boats}
+        problems = check_offsets_feasible(reference, slots)
+        if problems:
+            raise ValueError("formation: " + "; ".join(problems))
+        for b in cfg.boats:
+            members[b] = FormationMember.from_spec(cfg.formation, b)
+            if slots[b].lateral_m != 0.0:
+                own_paths[b] = OffsetPath(reference, slots[b].lateral_m)
     n_sub = round(cfg.plant_rate_hz / cfg.control_rate_hz)
     dt_plant = 1.0 / cfg.plant_rate_hz
     dt_ctrl = 1.0 / cfg.control_rate_hz
@@ -55,13 +74,14 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
     states = {}
     pilots = {}
     w_true: dict[str, float] = {}
+    w_ref: dict[str, float] = {}
     cols: dict[str, dict[str, list[float]]] = {}
     for b in boats:
         ini = cfg.boats[b].initial
         states[b] = PlantState(
             ini.x_m, ini.y_m, math.radians(ini.psi_deg), ini.u_mps, ini.v_mps, ini.r_rad_s
         )
-        pilots[b] = Autopilot(vessel, path, cfg.autopilot)
+        pilots[b] = Autopilot(vessel, own_paths[b], cfg.autopilot)
         cols[b] = {k: [] for k in (*_TRACE_KEYS, *_EXTRA_KEYS)}
     wall0 = time.perf_counter()
     t = 0.0
@@ -71,14 +91,30 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
         t = k * dt_ctrl
         Vx, Vy = cfg.current.velocity(t)
         commands = {}
+        navs = {}
+        progress_of: dict[str, AlongTrack] = {}
         for b in boats:
             s = states[b]
-            nav = nav_from_body_state(
+            nav = navs[b] = nav_from_body_state(
                 vessel, s.x_m, s.y_m, s.psi_rad, s.u_mps, s.v_mps, s.r_rad_s, Vx, Vy
             )
-            out = pilots[b].tick(nav, t, cfg.mission.speed_mps)
+            w0 = w_ref.get(b, reference.nearest(nav.x_m, nav.y_m))
+            at = along_track(reference, nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, w0)
+            progress_of[b], w_ref[b] = at, at.w
+        # In process the neighbours' states are exact and current (no radio in between).
+        shared = {b: NeighbourState(at.s_m, at.s_dot_mps, t) for b, at in progress_of.items()}
+        for b in boats:
+            nav = navs[b]
+            s = states[b]
+            u_mission = cfg.mission.speed_mps
+            xi = progress_of[b].s_m
+            if b in members:
+                fo = members[b].speed_command(t, progress_of[b], shared, u_mission)
+                u_mission, xi = fo.u_own_mps, fo.xi_m
+            out = pilots[b].tick(nav, t, u_mission)
             commands[b] = (out.surge_force_n, out.yaw_moment_nm)
-            # Truth: the controller's pivot point projected orthogonally onto the path.
+            # Truth: the controller's pivot point projected orthogonally onto its own path.
+            path = own_paths[b]
             w_guess = w_true.get(b, out.w)
             w_true[b] = project(path, nav.x_m, nav.y_m, w_guess)
             _, y_e_true = errors(path.frame(w_true[b]), nav.x_m, nav.y_m)
@@ -90,7 +126,8 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
                 ("T_u_n", out.surge_force_n), ("T_r_nm", out.yaw_moment_nm),
                 ("beta_hat", out.beta_hat), ("lookahead_m", out.lookahead_m),
                 ("u_ref_mps", out.u_ref_mps), ("psi_r_rad", out.psi_r_rad),
-                ("v_b_mps", nav.v_b_mps), ("w", out.w),
+                ("v_b_mps", nav.v_b_mps), ("w", out.w), ("s_m", progress_of[b].s_m),
+                ("xi_m", xi),
             ):  # fmt: skip
                 c[key].append(value)
             if out.path_complete and cfg.stop_at_path_end:
@@ -109,11 +146,11 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
             )
             next_report += 50.0
     wall = time.perf_counter() - wall0
-    px, py = path.sample(400)
     traces = {}
     extras = {}
     for b in boats:
         c = cols[b]
+        px, py = own_paths[b].sample(400)
         traces[b] = BoatTrace(
             **{key: np.asarray(c[key]) for key in _TRACE_KEYS}, path_x_m=px, path_y_m=py
         )
@@ -130,7 +167,7 @@ _TRACE_KEYS = (
 def metrics_for(resolved: ResolvedScenario, result: RunResult) -> dict[str, object]:
     cfg = resolved.config
     window = (cfg.steady_start_s, cfg.steady_end_s)
-    return {
+    doc: dict[str, object] = {
         "sim_time_s": result.sim_time_s,
         "wall_time_s": result.wall_time_s,
         "config": to_plain(cfg) | {"plant_params": to_plain(resolved.plant)},
@@ -139,6 +176,15 @@ def metrics_for(resolved: ResolvedScenario, result: RunResult) -> dict[str, obje
             for b, tr in result.traces.items()
         },
     }
+    if cfg.formation is not None:
+        boats = list(result.traces)
+        n = min(len(result.traces[b].t_s) for b in boats)
+        t = result.traces[boats[0]].t_s[:n]
+        xi = np.column_stack([result.extras[b]["xi_m"][:n] for b in boats])
+        x = np.column_stack([result.traces[b].x_m[:n] for b in boats])
+        y = np.column_stack([result.traces[b].y_m[:n] for b in boats])
+        doc["formation"] = formation_metrics(t, xi, x, y, window).to_dict()
+    return doc
 
 
 def run_file(

@@ -1,0 +1,69 @@
+# METHOD.md 9 (c): the paper's five-boat formation (Section 6.2, Figures 16-26), 600 s.
+# Reference path y = -x (METHOD's {i} frame: x north, y east), from 1 km before the origin to 5 km
+# past it, traversed towards +x/-y. USV3 is the apex; USV1/USV2 take the starboard slots
+# (METHOD 6.1). Table 2 initial states; rotating 0.5 m/s current; u_d = 10 kn; chain graph.
+#   usv-hil sim config/scenarios/paper-formation.yaml --out out/paper-formation
+#   usv-hil rig config/scenarios/paper-formation.yaml --out out/rig-formation --variant compensated
+name: paper-formation
+description: Five-boat V formation on y = -x at 10 kn in a rotating current (graph-Laplacian law)
+vessel: ../vessels/paper-model.yaml
+duration_s: 600
+stop_at_path_end: true
+control_rate_hz: 20
+plant_rate_hz: 100
+settle_band_m: 1.0
+steady_start_s: 400
+# psi_c(t) = 1 + 0.2 sin(0.12 t) + cos(0.3 t + pi/4) rad, with cos(x) = sin(x + pi/2).
+current:
+  speed_mps: 0.5
+  direction_deg: 57.29577951308232
+  direction_terms: [[0.2, 0.12, 0.0], [1.0, 0.3, 2.356194490192345]]
+path:
+  waypoints: [[-707.1067811865476, 707.1067811865476], [3535.533905932738, -3535.533905932738]]
+mission: {speed_mps: 5.144444444444445}   # 10 kn
+plant: {thrust_lag_s: 0.15}                # the emulator's default lag, in `sim` too
+boats:                                     # Table 2 (psi in degrees, r in rad/s: METHOD 8 #26)
+  usv1: {initial: {x_m: 0, y_m: 120, psi_deg: 0, u_mps: 0, v_mps: 0, r_rad_s: 0}}
+  usv2: {initial: {x_m: 0, y_m: 85, psi_deg: 45, u_mps: 0, v_mps: 0, r_rad_s: 0}}
+  usv3: {initial: {x_m: 0, y_m: 55, psi_deg: 60, u_mps: 1, v_mps: 0, r_rad_s: 0}}
+  usv4: {initial: {x_m: 70, y_m: 0, psi_deg: 90, u_mps: 2, v_mps: 1, r_rad_s: 0}}
+  usv5: {initial: {x_m: 120, y_m: 0, psi_deg: 0, u_mps: 2.5, v_mps: 1, r_rad_s: 0.5}}
+
+# Slots by distance and bearing from the apex, bearings positive to starboard (METHOD 6.1):
+# a = L cos(phi), l = L sin(phi); 135 deg = behind on the starboard side.
+formation:
+  bearing_positive: starboard
+  graph: [usv1-usv2, usv2-usv3, usv3-usv4, usv4-usv5]
+  slots:
+    usv1: {distance_m: 160, bearing_deg: 135}
+    usv2: {distance_m: 80, bearing_deg: 135}
+    usv3: {distance_m: 0, bearing_deg: 0}
+    usv4: {distance_m: 80, bearing_deg: -135}
+    usv5: {distance_m: 160, bearing_deg: -135}
+  coordination: {h_mps: 1.0, ell_m: 5.0, stale_after_s: 2.0}
+
+# Recommended guidance (anti-windup drift adaptation, model sideslip feed-forward), the
+# saturation layers with |T_u| <= 30 N and |T_r| <= 40 N m, and the thrust-lag extension.
+autopilot:
+  guidance: {delta_min_m: 5, delta_chi_m: 7, sigma: 3, gamma: 0.002, anti_windup: true,
+             sideslip_feedforward: model}
+  control:
+    k1: 10
+    k2: 25
+    k3: 5
+    limits: {max_surge_force_n: 30, max_yaw_moment_nm: 40}
+    reference_model: {enabled: true}
+    thrust_lag: {enabled: true, tau_c_s: 0.175}
+
+hil:
+  datum: {lat0_deg: 35.7072377, lon0_deg: 120.150320}
+  speed_factor: 4
+  thrusters: {kind: separate, max_forward_thrust_n: 30, max_reverse_thrust_n: 30,
+              max_yaw_moment_nm: 40}
+  seed: 7
+
+variants:
+  compensated: {}
+  # The paper's comparison: the same without drift compensation (gamma = 0).
+  uncompensated:
+    autopilot: {guidance: {gamma: 0.0}}
