@@ -198,3 +198,41 @@ def plot_runs(
         lambda tr: (tr.T_r_nm, None),
     )
     return written
+
+
+def plot_formation_errors(
+    t_s: Mapping[str, FloatArray],
+    errors_m: Mapping[str, Mapping[str, FloatArray]],
+    out_dir: Path,
+    title: str,
+) -> Path:
+    """Longitudinal (along-track formation) error per boat, one line per variant (paper Fig. 19).
+
+    ``errors_m[variant][boat]`` is xi_j minus the fleet mean of xi at the ticks ``t_s[variant]``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    boats = sorted({b for per_boat in errors_m.values() for b in per_boat})
+    fig, axes = plt.subplots(
+        len(boats), 1, figsize=(_FIG_WIDTH_IN, max(4.5, 2.8 * len(boats) + 1.0)),
+        sharex=True, squeeze=False, layout="constrained",
+    )  # fmt: skip
+    try:
+        for ax, boat in zip(axes[:, 0], boats, strict=True):
+            for i, (variant, per_boat) in enumerate(errors_m.items()):
+                if boat in per_boat:
+                    ax.plot(t_s[variant], per_boat[boat], color=f"C{i % 10}", label=variant)
+            ax.set_ylabel("along-track [m]")
+            ax.set_title(boat, fontsize=10, loc="left")
+            ax.grid(True, alpha=0.4)
+        axes[0, 0].legend(loc="best", fontsize=9)
+        axes[-1, 0].set_xlabel("time [s]")
+        fig.suptitle(f"{title}: longitudinal formation error", fontsize=13)
+        path = Path(out_dir) / "formation_error.png"
+        fig.savefig(path, dpi=_DPI)
+    finally:
+        plt.close(fig)
+    return path

@@ -200,12 +200,14 @@ def run_file(
     out.mkdir(parents=True, exist_ok=True)
     runs: dict[str, object] = {}
     all_traces = {}
+    all_extras = {}
     for r in resolved:
         if progress:
             progress(f"{r.config.name} / {r.variant}: running {r.config.duration_s:.0f} s")
         result = run(r, progress)
         runs[r.variant] = metrics_for(r, result)
         all_traces[r.variant] = result.traces
+        all_extras[r.variant] = result.extras
         for b, tr in result.traces.items():
             tr.to_csv(out / f"{r.variant}_{b}.csv")
             extra = result.extras[b]
@@ -231,6 +233,8 @@ def run_file(
             from hil.plots import plot_runs
 
             files = plot_runs(all_traces, out, name)
+            if resolved[0].config.formation is not None:
+                files.append(_plot_formation(all_traces, all_extras, out, name))
             if progress:
                 progress(f"plots: {', '.join(p.name for p in files)}")
         except RuntimeError as exc:  # matplotlib missing: metrics and CSVs are still written
@@ -240,6 +244,25 @@ def run_file(
         progress(summary_table(runs))
         progress(f"wrote {out / 'metrics.json'}")
     return doc
+
+
+def _plot_formation(
+    traces: dict[str, dict[str, BoatTrace]],
+    extras: dict[str, dict[str, dict[str, np.ndarray]]],
+    out: Path,
+    name: str,
+) -> Path:
+    from hil.metrics import formation_errors
+    from hil.plots import plot_formation_errors
+
+    times, errs = {}, {}
+    for variant, per_boat in traces.items():
+        boats = list(per_boat)
+        n = min(len(per_boat[b].t_s) for b in boats)
+        times[variant] = per_boat[boats[0]].t_s[:n]
+        err = formation_errors(np.column_stack([extras[variant][b]["xi_m"][:n] for b in boats]))
+        errs[variant] = {b: err[:, k] for k, b in enumerate(boats)}
+    return plot_formation_errors(times, errs, out, name)
 
 
 def _fmt(v: object) -> str:
