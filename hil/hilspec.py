@@ -89,3 +89,6 @@ class HilSpec:
     emulator: EmulatorSpec = field(default_factory=EmulatorSpec)
     faults: tuple[FaultSpec, ...] = ()
     process_faults: tuple[ProcessFault, ...] = ()  # `usv-hil rig` only
+    # `usv-hil rig` with a formation: a rogue process publishing garbage, wrong-version, NaN,
+    # replayed and wrong-boat samples on the fleet's keys for the whole run (0 = none).
+    rogue_rate_hz: float = num(default=0.0, min=0.0, max=500.0, unit="Hz")

@@ -16,6 +16,7 @@ import json
 import math
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -28,11 +29,13 @@ from typing import IO, Any
 import numpy as np
 import yaml
 
-from hil.metrics import BoatTrace, compute_metrics
+from hil.metrics import BoatTrace, compute_metrics, formation_metrics
 from hil.scenario import ResolvedScenario, resolve
 from hil.serve import with_speed
 from onboard.clock import SharedClock, ack_path_for
-from onboard.path import build_path, errors, project
+from onboard.formation import along_track
+from onboard.path import OffsetPath, build_path, errors, project
+from onboard.path import Path as Track
 from onboard.schema import ConfigError, to_plain
 from onboard.thrusters import normalised_to_forces
 from onboard.vessel import VesselModel
@@ -90,19 +93,74 @@ class Child:
         return self.proc.returncode
 
 
+def free_tcp_ports(n: int) -> list[int]:
+    """n loopback ports nobody listens on right now (the kernel picks them)."""
+    sockets = [socket.socket(socket.AF_INET, socket.SOCK_STREAM) for _ in range(n)]
+    try:
+        for sock in sockets:
+            sock.bind(("127.0.0.1", 0))
+        return [sock.getsockname()[1] for sock in sockets]
+    finally:
+        for sock in sockets:
+            sock.close()
+
+
+def fleet_id_of(r: ResolvedScenario) -> str:
+    return r.config.name[:31]
+
+
+def fleet_file_for(r: ResolvedScenario) -> dict[str, Any]:
+    """The fleet file every boat shares: reference path, u_d, slots, graph, gains."""
+    cfg = r.config
+    return {
+        "fleet_id": fleet_id_of(r),
+        "datum": to_plain(cfg.hil.datum),
+        "path": {"waypoints": [list(p) for p in cfg.path.waypoints], "kind": cfg.path.kind},
+        "mission": {"speed_mps": cfg.mission.speed_mps},
+        "formation": r.raw["formation"],
+    }
+
+
+def zenoh_endpoints(boats: list[str], ports: list[int]) -> dict[str, dict[str, Any]]:
+    """Each boat listens on its own loopback port and connects to a few others as seeds;
+    gossip completes the mesh (DESIGN 4). Small fleets connect to everyone."""
+    eps = [f"tcp/127.0.0.1:{p}" for p in ports]
+    n = len(boats)
+    out = {}
+    for k, boat in enumerate(boats):
+        seeds = range(n) if n <= 6 else {0, (k - 1) % n, (k + 1) % n, (k + 2) % n}
+        out[boat] = {"listen": [eps[k]], "connect": [eps[i] for i in sorted(seeds) if i != k]}
+    return out
+
+
 def ship_file_for(
-    r: ResolvedScenario, boat: str, link_dir: Path, clock_path: Path, records_dir: Path
+    r: ResolvedScenario,
+    boat: str,
+    link_dir: Path,
+    clock_path: Path,
+    records_dir: Path,
+    fleet: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The ship file a boat's `usv-onboard` gets on the bench (same format as at sea)."""
+    """The ship file a boat's `usv-onboard` gets on the bench (same format as at sea).
+
+    `fleet` is the ship file's fleet section ({file, zenoh}) for a formation scenario.
+    """
     cfg = r.config
     hil = cfg.hil
     vessel_path = (r.source.parent / cfg.vessel).resolve()
+    own: dict[str, Any] = (
+        {"fleet": fleet}
+        if fleet is not None
+        else {
+            "datum": to_plain(hil.datum),
+            "path": {"waypoints": [list(p) for p in cfg.path.waypoints], "kind": cfg.path.kind},
+            "mission": {"speed_mps": cfg.mission.speed_mps},
+        }
+    )
     ship: dict[str, Any] = {
         "boat_id": boat,
         "vessel": str(vessel_path),
-        "datum": to_plain(hil.datum),
-        "path": {"waypoints": [list(p) for p in cfg.path.waypoints], "kind": cfg.path.kind},
-        "mission": {"speed_mps": cfg.mission.speed_mps},
+        **own,
         "link": {
             "device": str(link_dir / f"{boat}.pty"),
             "baud": 921600,
@@ -119,6 +177,8 @@ def ship_file_for(
         "records": {"dir": str(records_dir)},
     }
     for key, value in (r.raw.get("onboard") or {}).items():
+        if key == "fleet":
+            continue  # merged into the fleet section by the caller
         ship[key] = value if not isinstance(value, dict) else {**ship.get(key, {}), **value}
     return ship
 
@@ -136,10 +196,20 @@ def load_truth(path: Path) -> dict[str, np.ndarray]:
     return {name: np.atleast_1d(data[name]) for name in data.dtype.names or ()}
 
 
-def trace_from_truth(r: ResolvedScenario, truth: dict[str, np.ndarray]) -> BoatTrace:
+def own_path_of(r: ResolvedScenario, boat: str) -> Track:
+    """The path a boat follows: the reference, or its formation slot's offset of it."""
+    reference = build_path(r.config.path)
+    formation = r.config.formation
+    lateral = 0.0 if formation is None else formation.slot(boat).lateral_m
+    return OffsetPath(reference, lateral) if lateral else reference
+
+
+def trace_from_truth(
+    r: ResolvedScenario, truth: dict[str, np.ndarray], boat: str | None = None
+) -> BoatTrace:
     """Score at the controller's pivot point, from the emulator's truth only."""
     vessel = VesselModel(r.vessel)
-    path = build_path(r.config.path)
+    path = own_path_of(r, boat) if boat is not None else build_path(r.config.path)
     x, y, psi = truth["x_m"], truth["y_m"], truth["psi_rad"]
     x_b = x + vessel.eps_m * np.cos(psi)
     y_b = y + vessel.eps_m * np.sin(psi)
@@ -155,15 +225,46 @@ def trace_from_truth(r: ResolvedScenario, truth: dict[str, np.ndarray]) -> BoatT
     ]
     T_u = np.array([f[0] for f in forces])
     T_r = np.array([f[1] for f in forces])
+    u_c = truth.get("u_c", np.full_like(psi, np.nan))
+    u_ref = np.where(np.isfinite(u_c), u_c, r.config.mission.speed_mps)
     psi_d = truth.get("psi_d", np.full_like(psi, np.nan))
     psi_d = np.where(np.isfinite(psi_d), psi_d, psi)  # before the first report: no error
     px, py = path.sample(400)
     return BoatTrace(
         t_s=truth["t_s"], x_m=x_b, y_m=y_b, psi_rad=psi, u_mps=truth["u_mps"],
         r_rad_s=truth["r_rad_s"], y_e_m=y_e, psi_d_rad=psi_d,
-        u_mission_mps=np.full_like(psi, r.config.mission.speed_mps), T_u_n=T_u, T_r_nm=T_r,
-        path_x_m=px, path_y_m=py,
+        u_mission_mps=u_ref, T_u_n=T_u, T_r_nm=T_r, path_x_m=px, path_y_m=py,
     )  # fmt: skip
+
+
+def xi_from_truth(r: ResolvedScenario, boat: str, trace: BoatTrace) -> np.ndarray:
+    """xi_j = s_j - a_j from the true pivot positions, s_j in reference arc length (METHOD 6.1)."""
+    assert r.config.formation is not None
+    reference = build_path(r.config.path)
+    a = r.config.formation.slot(boat).along_m
+    xi = np.empty_like(trace.x_m)
+    w = reference.nearest(float(trace.x_m[0]), float(trace.y_m[0]))
+    for i in range(len(xi)):
+        at = along_track(reference, float(trace.x_m[i]), float(trace.y_m[i]), 0.0, 0.0, w)
+        w = at.w
+        xi[i] = at.s_m - a
+    return xi
+
+
+def live_mask(t_s: np.ndarray, boats: list[str], events: list[dict[str, Any]]) -> np.ndarray:
+    """Which boats are part of the formation at each tick: not while killed or stopped."""
+    live = np.ones((len(t_s), len(boats)), dtype=bool)
+    for k, boat in enumerate(boats):
+        down_since: float | None = None
+        for e in sorted((e for e in events if e["boat"] == boat), key=lambda e: e["t_s"]):
+            if e["action"] in ("kill", "stop"):
+                down_since = e["t_s"] if down_since is None else down_since
+            elif e["action"] in ("restart", "cont") and down_since is not None:
+                live[(t_s >= down_since) & (t_s < e["t_s"]), k] = False
+                down_since = None
+        if down_since is not None:
+            live[t_s >= down_since, k] = False
+    return live
 
 
 def run_variant(
@@ -179,8 +280,19 @@ def run_variant(
     clock_path = work / "clock"
     records = out_dir / "records"
     ships = {}
+    boats = list(cfg.boats)
+    fleet_sections: dict[str, dict[str, Any]] = {}
+    endpoints: list[str] = []
+    if cfg.formation is not None:
+        fleet_path = out_dir / "fleet.yaml"
+        fleet_path.write_text(yaml.safe_dump(fleet_file_for(r), sort_keys=False))
+        zenoh = zenoh_endpoints(boats, free_tcp_ports(len(boats)))
+        extra_zenoh = (r.raw.get("onboard") or {}).get("fleet", {}).get("zenoh", {})
+        for b in boats:
+            fleet_sections[b] = {"file": str(fleet_path), "zenoh": {**extra_zenoh, **zenoh[b]}}
+            endpoints += zenoh[b]["listen"]
     for boat in cfg.boats:
-        ship = ship_file_for(r, boat, link_dir, clock_path, records)
+        ship = ship_file_for(r, boat, link_dir, clock_path, records, fleet_sections.get(boat))
         ship_path = out_dir / f"ship_{boat}.yaml"
         ship_path.write_text(yaml.safe_dump(ship, sort_keys=False))
         ships[boat] = ship_path
@@ -204,6 +316,13 @@ def run_variant(
         )
         for b, p in ships.items()
     }
+    rogue_argv = [
+        sys.executable, "-m", "hil.rogue", "--fleet", fleet_id_of(r), "--boats", ",".join(boats),
+        "--connect", ",".join(endpoints), "--rate-hz", str(cfg.hil.rogue_rate_hz),
+        "--duration-s", "86400", "--seed", str(cfg.hil.seed),
+    ]  # fmt: skip
+    with_rogue = cfg.hil.rogue_rate_hz > 0.0 and cfg.formation is not None
+    rogue = Child("rogue", rogue_argv, out_dir / "rogue.log") if with_rogue else None
     wall0 = time.monotonic()
     events: list[dict[str, Any]] = []
     try:
@@ -216,6 +335,8 @@ def run_variant(
         clock = SharedClock(clock_path)
         for child in onboards.values():
             child.start()
+        if rogue is not None:
+            rogue.start()
         faults = sorted(cfg.hil.process_faults, key=lambda f: f.at_s)
         next_report = 0.0
         while serve.alive():
@@ -240,18 +361,36 @@ def run_variant(
         clock.close()
     finally:
         codes = {b: c.stop() for b, c in onboards.items()}
+        if rogue is not None:
+            codes["rogue"] = rogue.stop()
         serve_code = serve.stop()
         shutil.rmtree(work, ignore_errors=True)
     wall = time.monotonic() - wall0
     if serve_code != 0:
         raise RuntimeError(f"rig: usv-hil serve exited with {serve_code}; see {serve.log_path}")
-    boats = {}
+    per_boat: dict[str, Any] = {}
+    traces = {}
+    window = (cfg.steady_start_s, cfg.steady_end_s)
     for b in cfg.boats:
-        trace = trace_from_truth(r, load_truth(out_dir / f"truth_{b}.csv"))
+        truth = load_truth(out_dir / f"truth_{b}.csv")
+        trace = traces[b] = trace_from_truth(r, truth, b)
         trace.to_csv(out_dir / f"{r.variant}_{b}.csv")
-        boats[b] = compute_metrics(
-            trace, cfg.settle_band_m, (cfg.steady_start_s, cfg.steady_end_s)
-        ).to_dict()
+        per_boat[b] = compute_metrics(trace, cfg.settle_band_m, window).to_dict()
+        if cfg.formation is not None:
+            # Reported by each usv-onboard over MAVLink (NAMED_VALUE_FLOAT), counted across
+            # restarts (a restarted process starts its counters from zero).
+            for name in ("peer_rej", "fallbacks"):
+                per_boat[b][name] = _cumulative(truth.get(name, np.zeros(1)))
+    formation: dict[str, Any] | None = None
+    if cfg.formation is not None:
+        n = min(len(tr.t_s) for tr in traces.values())
+        t = traces[boats[0]].t_s[:n]
+        xi = np.column_stack([xi_from_truth(r, b, traces[b])[:n] for b in boats])
+        x = np.column_stack([traces[b].x_m[:n] for b in boats])
+        y = np.column_stack([traces[b].y_m[:n] for b in boats])
+        live = live_mask(t, boats, events)
+        formation = dict(formation_metrics(t, xi, x, y, window, live).to_dict())
+        formation["recovery"] = recovery_times(t, xi, live, events)
     serve_stats = (
         json.loads((out_dir / "serve.json").read_text())
         if (out_dir / "serve.json").exists()
@@ -262,11 +401,56 @@ def run_variant(
         "wall_time_s": wall,
         "real_time_factor": cfg.duration_s / wall if wall > 0 else math.inf,
         "config": to_plain(cfg) | {"plant_params": to_plain(r.plant)},
-        "boats": boats,
+        "boats": per_boat,
+        **({"formation": formation} if formation is not None else {}),
         "exit_codes": {"serve": serve_code, **codes},
         "events": events,
         "serve": serve_stats,
     }
+
+
+def _cumulative(series: np.ndarray) -> int:
+    """Total of a counter sampled over a run in which the counting process restarted."""
+    values = np.nan_to_num(np.asarray(series, dtype=float), nan=0.0)
+    total = 0.0
+    last = 0.0
+    for v in values:
+        if v < last:  # reset: the process restarted
+            total += last
+        last = v
+    return int(total + last)
+
+
+def recovery_times(
+    t_s: np.ndarray, xi: np.ndarray, live: np.ndarray, events: list[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """For each restart/cont: how long until every live |formation error| < 2 m and stays so
+    (or until the next fault)."""
+    from hil.metrics import FORMATION_CONVERGED_M, formation_errors
+
+    err = np.abs(np.nan_to_num(formation_errors(xi, live), nan=0.0))
+    bad = np.any(err >= FORMATION_CONVERGED_M, axis=1)
+    out = []
+    times = sorted(e["t_s"] for e in events)
+    for e in events:
+        if e["action"] not in ("restart", "cont"):
+            continue
+        t0 = e["t_s"]
+        later = [t for t in times if t > t0]
+        t1 = later[0] if later else math.inf
+        seg = (t_s >= t0) & (t_s < t1)
+        idx = np.flatnonzero(seg)
+        if idx.size == 0:
+            continue
+        bad_idx = idx[bad[idx]]
+        if bad_idx.size == 0:
+            rec: float | None = 0.0
+        elif bad_idx[-1] == idx[-1]:
+            rec = None  # still out at the end of the segment
+        else:
+            rec = float(t_s[bad_idx[-1] + 1] - t0)
+        out.append({"t_s": t0, "boat": e["boat"], "action": e["action"], "recovered_after_s": rec})
+    return out
 
 
 def _apply_process_fault(action: str, child: Child) -> None:

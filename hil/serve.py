@@ -60,7 +60,9 @@ __all__ = [
 ]
 
 # NAMED_VALUE_FLOAT names the onboard side sends that the truth records carry (latest value).
-TRACKED_VALUES: tuple[str, ...] = ("psi_d", "xte", "u_ref", "state")
+TRACKED_VALUES: tuple[str, ...] = (
+    "psi_d", "u_c", "xte", "u_ref", "state", "peer_rej", "fallbacks", "nbrs",
+)  # fmt: skip
 
 TRUTH_COLUMNS: tuple[str, ...] = (
     "t_s",

@@ -12,7 +12,7 @@ import yaml
 
 from onboard.clock import Clock, MonotonicClock, SharedClock
 from onboard.config import ResolvedShip, load_ship
-from onboard.path import build_path
+from onboard.path import OffsetPath, build_path
 from onboard.schema import ConfigError, to_plain
 from onboard.vessel import VesselModel
 
@@ -22,16 +22,18 @@ def check_report(ship: ResolvedShip) -> list[str]:
     cfg = ship.config
     vessel = VesselModel(ship.vessel)
     path = build_path(ship.path)
+    u_d = ship.mission.speed_mps
     lim = ship.autopilot.control.limits
     lines = [
         f"config      {ship.source}",
         f"boat        {cfg.boat_id}",
         f"vessel      {ship.vessel.name}: eps {vessel.eps_m:+.4f} m, g_r {vessel.g_r:.5f}, "
         f"thrust lag {ship.vessel.thrust_lag_s:.3f} s",
-        f"datum       {cfg.datum.lat0_deg:.7f} N {cfg.datum.lon0_deg:.7f} E",
+        f"datum       {ship.datum.lat0_deg:.7f} N {ship.datum.lon0_deg:.7f} E",
         f"path        {len(ship.path.waypoints)} waypoints, {path.arc_length(path.w_end):.1f} m, "
         f"min radius {path.min_radius_m:.1f} m",
-        f"mission     u_d {cfg.mission.speed_mps:.2f} m/s",
+        f"mission     u_d {u_d:.2f} m/s",
+        *_fleet_lines(ship),
         f"thrusters   {cfg.thrusters.kind}: T_u in [{-(lim.max_reverse_surge_force_n or 0):.1f}, "
         f"{lim.max_surge_force_n or math.inf:.1f}] N, "
         f"|T_r| <= {lim.max_yaw_moment_nm or math.inf:.1f} N m",
@@ -43,16 +45,40 @@ def check_report(ship: ResolvedShip) -> list[str]:
     budget_r = (
         ship.autopilot.control.reference_model.eta * vessel.g_r * (lim.max_yaw_moment_nm or 0.0)
     )
-    c = abs(vessel.steady_turn_coefficient(cfg.mission.speed_mps))
+    c = abs(vessel.steady_turn_coefficient(u_d))
     if c > 0 and budget_r > 0:
         lines.append(
             f"turning     at u_d the torque budget sustains {min(budget_r / c, 1.0):.3f} rad/s "
-            f"(radius {cfg.mission.speed_mps / min(budget_r / c, 1.0):.1f} m)"
+            f"(radius {u_d / min(budget_r / c, 1.0):.1f} m)"
         )
     lines.append("resolved configuration:")
     lines += ["  " + line for line in yaml.safe_dump(to_plain(cfg), sort_keys=False).splitlines()]
     lines.append("checks      OK")
     return lines
+
+
+def _fleet_lines(ship: ResolvedShip) -> list[str]:
+    fleet = ship.fleet
+    if fleet is None:
+        return []
+    spec = fleet.config.formation
+    co = spec.coordination
+    slot = fleet.slot
+    offset = OffsetPath(build_path(ship.path), slot.lateral_m)
+    fx, fy = offset.sample(2)
+    z = fleet.zenoh
+    return [
+        f"fleet       {fleet.config.fleet_id} ({fleet.source}), {len(spec.slots)} boats, "
+        f"graph {', '.join(spec.graph) or 'none'}",
+        f"slot        along {slot.along_m:+.2f} m, lateral {slot.lateral_m:+.2f} m "
+        f"(+ = starboard; bearings positive to {spec.bearing_positive})",
+        f"offset path ({fx[0]:.1f}, {fy[0]:.1f}) -> ({fx[-1]:.1f}, {fy[-1]:.1f}) m, "
+        f"min radius {offset.min_radius_m:.1f} m",
+        f"neighbours  {', '.join(sorted(fleet.neighbours)) or 'none (u_c = u_d)'}",
+        f"speed law   h {co.h_mps:g} m/s, ell {co.ell_m:g} m, stale after {co.stale_after_s:g} s",
+        f"zenoh       {z.mode}, listen {list(z.listen)}, connect {list(z.connect)}, "
+        f"lease {z.lease_s:g} s",
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:

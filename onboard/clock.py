@@ -49,6 +49,10 @@ class Clock(Protocol):
         """The loop finished its tick of time t_s (the bench's lockstep; a no-op at sea)."""
         ...
 
+    def speed_factor(self) -> float:
+        """Loop seconds per wall second: 1 at sea; the rig's factor on the bench (DESIGN 5)."""
+        ...
+
 
 class MonotonicClock:
     def now_s(self) -> float:
@@ -65,6 +69,9 @@ class MonotonicClock:
 
     def tick_done(self, t_s: float) -> None:
         pass
+
+    def speed_factor(self) -> float:
+        return 1.0
 
 
 class SharedClockWriter:

@@ -17,9 +17,11 @@ from typing import Literal
 from onboard.autopilot import AutopilotConfig
 from onboard.control import LimitsConfig
 from onboard.estimator import EstimatorConfig
+from onboard.formation import FormationSpec, Slot, check_offsets_feasible
 from onboard.geo import GeoDatum, LocalFrame
 from onboard.mavlink_link import LinkConfig
-from onboard.path import PathSpec
+from onboard.path import PathSpec, build_path
+from onboard.peers import ZenohConfig
 from onboard.schema import ConfigError, build, integer, load_yaml_file, num
 from onboard.supervisor import FailsafeConfig
 from onboard.thrusters import ThrusterConfig, achievable_limits
@@ -86,14 +88,47 @@ class RecordConfig:
 
 
 @dataclass(frozen=True)
-class ShipConfig:
-    boat_id: str
-    vessel: str
+class FleetConfig:
+    """The fleet file every boat of a formation shares (METHOD 6): where, how fast, who is where.
+
+    The reference path and u_d are the formation's; each boat follows its slot's offset path.
+    """
+
+    fleet_id: str
     datum: GeoDatum
     path: PathConfig
     mission: MissionConfig
+    formation: FormationSpec
+
+    def __post_init__(self) -> None:
+        _check_name("fleet_id", self.fleet_id)
+
+
+@dataclass(frozen=True)
+class FleetRef:
+    """A ship file's `fleet:` section: the shared fleet file and this boat's zenoh session."""
+
+    file: str
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+
+
+def _check_name(key: str, name: str) -> None:
+    if not name or len(name) > 31 or not name.replace("-", "").replace("_", "").isalnum():
+        raise ValueError(f"{key}: must be a short name like 'usv1' (letters, digits, - _)")
+
+
+@dataclass(frozen=True)
+class ShipConfig:
+    boat_id: str
+    vessel: str
     link: LinkConfig
     thrusters: ThrusterConfig
+    # A single boat names its datum, path and mission here; a formation boat takes all three
+    # from its fleet file (and must not give them here).
+    datum: GeoDatum | None = None
+    path: PathConfig | None = None
+    mission: MissionConfig | None = None
+    fleet: FleetRef | None = None
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
@@ -102,8 +137,28 @@ class ShipConfig:
     records: RecordConfig = field(default_factory=RecordConfig)
 
     def __post_init__(self) -> None:
-        if not self.boat_id or not self.boat_id.replace("-", "").replace("_", "").isalnum():
-            raise ValueError(f"boat_id: must be a short name like 'usv1', got {self.boat_id!r}")
+        _check_name("boat_id", self.boat_id)
+        own = {"datum": self.datum, "path": self.path, "mission": self.mission}
+        if self.fleet is not None:
+            given = [k for k, v in own.items() if v is not None]
+            if given:
+                raise ValueError(f"{given[0]}: a fleet boat takes {given[0]} from its fleet file")
+        else:
+            for key, value in own.items():
+                if value is None:
+                    raise ValueError(f"{key}: missing (or name a fleet file under `fleet`)")
+
+
+@dataclass(frozen=True)
+class ResolvedFleet:
+    """This boat's view of its fleet: the file, its slot, whom it listens to."""
+
+    source: Path
+    config: FleetConfig
+    zenoh: ZenohConfig
+    slot: Slot
+    neighbours: frozenset[str]
+    reference_path: PathSpec
 
 
 @dataclass(frozen=True)
@@ -114,9 +169,16 @@ class ResolvedShip:
     config: ShipConfig
     vessel: VesselParams
     frame: LocalFrame
-    path: PathSpec
+    path: PathSpec  # the reference path (a formation boat follows its slot's offset of it)
     autopilot: AutopilotConfig  # with actuator limits from the thruster model
     records_dir: Path
+    datum: GeoDatum
+    mission: MissionConfig
+    fleet: ResolvedFleet | None = None
+
+    @property
+    def lateral_offset_m(self) -> float:
+        return 0.0 if self.fleet is None else self.fleet.slot.lateral_m
 
 
 def with_thruster_limits(cfg: AutopilotConfig, thrusters: ThrusterConfig) -> AutopilotConfig:
@@ -144,16 +206,64 @@ def load_ship(path: str | Path) -> ResolvedShip:
     if not vessel_file.is_file():
         raise ConfigError(source, "vessel", f"vessel file {str(vessel_file)!r} does not exist")
     vessel = build(VesselParams, load_yaml_file(vessel_file), str(vessel_file))
-    frame = LocalFrame(cfg.datum)
+    fleet_cfg: FleetConfig | None = None
+    if cfg.fleet is not None:
+        fleet_file = (file.parent / cfg.fleet.file).resolve()
+        if not fleet_file.is_file():
+            raise ConfigError(
+                source, "fleet.file", f"fleet file {str(fleet_file)!r} does not exist"
+            )
+        fleet_cfg = build(FleetConfig, load_yaml_file(fleet_file), str(fleet_file))
+        path_source, datum, path_cfg, mission = (
+            str(fleet_file),
+            fleet_cfg.datum,
+            fleet_cfg.path,
+            fleet_cfg.mission,
+        )
+    else:
+        assert cfg.datum is not None and cfg.path is not None and cfg.mission is not None
+        path_source, datum, path_cfg, mission = source, cfg.datum, cfg.path, cfg.mission
+    frame = LocalFrame(datum)
     try:
-        spec = cfg.path.spec(frame)
+        spec = path_cfg.spec(frame)
     except ValueError as exc:
-        raise ConfigError(source, "path", str(exc)) from exc
+        raise ConfigError(path_source, "path", str(exc)) from exc
     far = max(math.hypot(n, e) for n, e in spec.waypoints)
     if far > 50_000.0:
         raise ConfigError(
-            source, "datum", f"the path reaches {far / 1000:.0f} km from the datum; keep it near"
+            path_source,
+            "datum",
+            f"the path reaches {far / 1000:.0f} km from the datum; keep it near",
         )
+    fleet = None
+    if fleet_cfg is not None and cfg.fleet is not None:
+        fleet = _resolve_fleet(fleet_cfg, cfg, path_source, spec)
     records_dir = (file.parent / cfg.records.dir).resolve()
     autopilot = with_thruster_limits(cfg.autopilot, cfg.thrusters)
-    return ResolvedShip(file, cfg, vessel, frame, spec, autopilot, records_dir)
+    return ResolvedShip(
+        file, cfg, vessel, frame, spec, autopilot, records_dir, datum, mission, fleet
+    )
+
+
+def _resolve_fleet(
+    fleet_cfg: FleetConfig, cfg: ShipConfig, fleet_source: str, spec: PathSpec
+) -> ResolvedFleet:
+    formation = fleet_cfg.formation
+    if cfg.boat_id not in formation.slots:
+        known = ", ".join(sorted(formation.slots))
+        raise ConfigError(
+            fleet_source, "formation.slots", f"no slot for boat {cfg.boat_id!r} (slots: {known})"
+        )
+    slots = {b: formation.slot(b) for b in formation.slots}
+    problems = check_offsets_feasible(build_path(spec), slots)
+    if problems:
+        raise ConfigError(fleet_source, "formation.slots", "; ".join(problems))
+    assert cfg.fleet is not None
+    return ResolvedFleet(
+        Path(fleet_source),
+        fleet_cfg,
+        cfg.fleet.zenoh,
+        slots[cfg.boat_id],
+        formation.listens_to()[cfg.boat_id],
+        spec,
+    )

@@ -29,6 +29,7 @@ from onboard.autopilot import Autopilot, TickOutput
 from onboard.clock import Clock
 from onboard.config import ResolvedShip
 from onboard.estimator import GnssFix, GyroSample, HeadingSample, StateEstimator
+from onboard.fleet import Coordinator, CoordinatorOutput, FleetAgent
 from onboard.mavlink_link import (
     Attitude,
     FlightControllerLink,
@@ -36,7 +37,10 @@ from onboard.mavlink_link import (
     GpsRaw,
     StatusText,
 )
-from onboard.path import build_path
+from onboard.path import OffsetPath, build_path
+from onboard.path import Path as Track
+from onboard.peer_codec import StatusFlags
+from onboard.peers import FleetLink, PeerTable, new_boot_epoch
 from onboard.supervisor import Health, Mode, Supervisor, Transition
 from onboard.thrusters import forces_to_normalised, normalised_to_forces
 from onboard.vessel import VesselModel
@@ -57,6 +61,7 @@ RECORD_COLUMNS = (
     "vg_x_mps", "vg_y_mps", "current_x_mps", "current_y_mps", "w", "x_e_m", "y_e_m",
     "psi_d_rad", "psi_r_rad", "beta_hat", "lookahead_m", "u_ref_mps", "surge_force_n",
     "yaw_moment_nm", "throttle", "steering", "fix_age_s", "overruns",
+    "s_m", "u_c_mps", "coordination_error_m", "neighbours_live", "fleet_split",
 )  # fmt: skip
 
 
@@ -121,6 +126,7 @@ class Onboard:
         link: FlightControllerLink,
         fleet_time_s: Callable[[], float],
         recorder: Recorder | None = None,
+        fleet: FleetAgent | None = None,
     ) -> None:
         self.ship = ship
         cfg = ship.config
@@ -128,8 +134,14 @@ class Onboard:
         self.link = link
         self.fleet_time_s = fleet_time_s
         self.recorder = recorder
+        self.fleet = fleet
         self.vessel = VesselModel(ship.vessel)
-        self.autopilot = Autopilot(self.vessel, build_path(ship.path), ship.autopilot)
+        reference = build_path(ship.path)
+        own_path: Track = (
+            OffsetPath(reference, ship.lateral_offset_m) if ship.lateral_offset_m else reference
+        )
+        self.autopilot = Autopilot(self.vessel, own_path, ship.autopilot)
+        self._formation: CoordinatorOutput | None = None
         self.estimator = StateEstimator(self.vessel, cfg.estimator)
         self.supervisor = Supervisor(cfg.failsafe)
         self.period_s = 1.0 / cfg.loop.rate_hz
@@ -257,9 +269,19 @@ class Onboard:
                     self.autopilot.reset(nav)  # back onto the path from wherever we are now
         out: TickOutput | None = None
         throttle = steering = 0.0
+        t_fleet_s = self.fleet_time_s()
+        u_mission = self.ship.mission.speed_mps
+        self._formation = None
+        if self.fleet is not None:
+            self.fleet.receive(t_fleet_s)
         nav = self.estimator.nav() if self.supervisor.engaged else None
         if nav is not None:
-            out = self.autopilot.tick(nav, now_s, self.cfg.mission.speed_mps)
+            if self.fleet is not None:
+                # METHOD 6.2: the slot's speed reference from the live neighbours.
+                self._formation = self.fleet.coordinator.update(t_fleet_s, nav, u_mission)
+                u_mission = self._formation.formation.u_own_mps
+                self._announce_fleet()
+            out = self.autopilot.tick(nav, now_s, u_mission)
             if out.path_complete:
                 done = self.supervisor.complete(now_s)
                 if done is not None:
@@ -269,9 +291,31 @@ class Onboard:
                     self.cfg.thrusters, out.surge_force_n, out.yaw_moment_nm
                 )
         self._command(now_s, throttle, steering)
+        if self.fleet is not None:
+            self.fleet.send(t_fleet_s, self.estimator.nav(), self._status_flags())
         self._report(now_s, out)
         if self.recorder is not None:
             self._record(now_s, out, throttle, steering)
+
+    def _status_flags(self) -> StatusFlags:
+        mode = self.supervisor.mode
+        flags = StatusFlags(0)
+        if self.supervisor.engaged:
+            flags |= StatusFlags.ENGAGED
+        elif mode is Mode.PATH_COMPLETE:
+            flags |= StatusFlags.PATH_COMPLETE
+        else:
+            flags |= StatusFlags.FAILSAFE  # starting, a failsafe, stopping: not in formation
+        if self._formation is not None and self._formation.formation.fallback:
+            flags |= StatusFlags.FALLBACK
+        return flags
+
+    def _announce_fleet(self) -> None:
+        assert self.fleet is not None
+        for event in self.fleet.coordinator.take_events():
+            log.log(logging.WARNING if event.warning else logging.INFO, "%s", event.text)
+            severity = SEVERITY_WARNING if event.warning else SEVERITY_NOTICE
+            self.link.send_statustext(severity, f"USV {event.text}")
 
     def _command(self, now_s: float, throttle: float, steering: float) -> None:
         """Thrust (or neutral, in every safe state) at the link's command rate."""
@@ -294,6 +338,8 @@ class Onboard:
         )
         if out is not None and heading_due:
             self.link.send_named_float("psi_d", out.psi_d_rad, boot_ms)
+            # The speed reference this boat holds (u_c in formation): the rig scores against it.
+            self.link.send_named_float("u_c", out.u_mission_mps, boot_ms)
             self._last_heading_report_s = now_s
         if now_s - self._last_status_s >= 1.0 / loop.status_rate_hz - 1e-6:
             self._last_status_s = now_s
@@ -303,6 +349,15 @@ class Onboard:
             if out is not None:
                 self.link.send_named_float("xte", out.y_e_m, boot_ms)
                 self.link.send_named_float("u_ref", out.u_ref_mps, boot_ms)
+            if self.fleet is not None:
+                # Fleet health for any ground station (and the rig's metrics).
+                co = self.fleet.coordinator
+                rejected = float(
+                    sum(n for why, n in co.table.rejections.items() if why != "not-neighbour")
+                )
+                self.link.send_named_float("peer_rej", rejected, boot_ms)
+                self.link.send_named_float("fallbacks", float(co.fallbacks), boot_ms)
+                self.link.send_named_float("nbrs", float(len(co.live)), boot_ms)
 
     def _announce(self, tr: Transition) -> None:
         if tr.new is Mode.ESTIMATOR_FAULT:
@@ -335,11 +390,17 @@ class Onboard:
             if out is not None else (nan,) * 10
         )  # fmt: skip
         fix_age = nan if self._last_fix_s is None else now_s - self._last_fix_s
+        fo = self._formation
+        f = (
+            (f"{fo.along.s_m:.3f}", f"{fo.formation.u_c_mps:.4f}", f"{fo.formation.e_m:.4g}",
+             len(fo.neighbours_live), int(fo.split))
+            if fo is not None else ("nan", "nan", "nan", 0, 0)
+        )  # fmt: skip
         assert self.recorder is not None
         self.recorder.row(
             [f"{now_s:.3f}", f"{self.fleet_time_s():.3f}", self.supervisor.mode.value,
              *(f"{v:.6g}" for v in n), *(f"{v:.6g}" for v in o),
-             f"{throttle:.4f}", f"{steering:.4f}", f"{fix_age:.3f}", self.overruns]
+             f"{throttle:.4f}", f"{steering:.4f}", f"{fix_age:.3f}", self.overruns, *f]
         )  # fmt: skip
 
     def shutdown(self, now_s: float, reason: str) -> None:
@@ -388,7 +449,8 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
     recorder = (
         Recorder(run_dir / "state.csv", cfg.records.flush_interval_s) if cfg.records.csv else None
     )
-    onboard = Onboard(ship, link, clock.fleet_time_s, recorder)
+    fleet = open_fleet(ship, clock.speed_factor()) if ship.fleet is not None else None
+    onboard = Onboard(ship, link, clock.fleet_time_s, recorder, fleet)
     log.info(
         "%s: records in %s, loop %.0f Hz, link %s",
         cfg.boat_id,
@@ -437,6 +499,9 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
     finally:
         onboard.shutdown(clock.now_s(), "service stopping")
         link.close()
+        if fleet is not None:
+            log.info("fleet counters %s", json.dumps(fleet.counters()))
+            fleet.close()  # a zenoh session left open hangs the exit (DESIGN 4)
         if recorder is not None:
             recorder.close()
         log.info("loop stats %s", json.dumps(stats.summary()))
@@ -445,6 +510,29 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
             onboard.overruns, dict(link.counters), onboard.estimator.counters(),
         )  # fmt: skip
     return code
+
+
+def open_fleet(ship: ResolvedShip, speed_factor: float) -> FleetAgent:
+    """The zenoh session and the coordinator, with a fresh boot epoch for this start."""
+    assert ship.fleet is not None
+    spec = ship.fleet.config.formation
+    table = PeerTable(
+        ship.fleet.config.fleet_id,
+        ship.config.boat_id,
+        frozenset(spec.slots),
+        ship.fleet.neighbours,
+        stale_after_s=spec.coordination.stale_after_s,
+    )
+    # Zenoh's lease runs on wall time: on the bench it is divided by the rig's speed factor.
+    link = FleetLink(ship.fleet.zenoh, table, wall_time_scale=speed_factor)
+    link.open()
+    epoch = new_boot_epoch()
+    log.info(
+        "fleet %s: zenoh %s open, boot epoch %016x, neighbours %s, lease %.2f s wall",
+        ship.fleet.config.fleet_id, ship.fleet.zenoh.mode, epoch,
+        ",".join(sorted(ship.fleet.neighbours)) or "none", link.lease_s,
+    )  # fmt: skip
+    return FleetAgent(Coordinator(ship, table, epoch), link)
 
 
 def install_signal_handlers(stop: threading.Event) -> None:

@@ -14,7 +14,7 @@ from onboard.config import load_ship
 from onboard.schema import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIP1 = ROOT / "config" / "ship1.yaml"
+SHIP1 = ROOT / "config" / "single-boat.yaml"
 
 
 def _ship(tmp_path: Path, mutate: Any = None) -> Path:

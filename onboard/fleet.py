@@ -1,0 +1,202 @@
+"""A boat's part in the fleet: its progress out, its neighbours' in, the speed law in between.
+
+`Coordinator` is pure (the peer table, the slot and the law; time and navigation state come in
+as arguments); `FleetAgent` is the thin shell that drains and feeds the zenoh link once per
+tick at the configured publish rate.
+
+Which neighbours count (METHOD 6.3 and issue #4):
+- a neighbour whose newest valid sample is older than `stale_after_s`, or whose liveliness
+  token is gone, drops out of the law and comes back when it is live again;
+- a neighbour that says it is in a failsafe (FAILSAFE flag) or has finished the path is live
+  but not part of the law: it is not trying to hold its slot, and chasing a drifting boat
+  would drag the whole formation to a halt;
+- with no usable neighbour the boat falls back to u_c = u_d and says so;
+- when the live part of the configured graph has no spanning tree (a split), every boat says
+  so; each part keeps coordinating within itself (a stricter fallback to u_d everywhere would
+  let every part drift, not only the parts from each other).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+from onboard.config import ResolvedShip
+from onboard.estimate import NavState
+from onboard.formation import (
+    AlongTrack,
+    FormationMember,
+    FormationOutput,
+    NeighbourState,
+    along_track,
+    has_spanning_tree,
+)
+from onboard.geo import LocalFrame
+from onboard.path import Path, build_path
+from onboard.peer_codec import PeerSample, StatusFlags
+from onboard.peers import FleetLink, PeerTable
+
+log = logging.getLogger("usv.fleet")
+
+_NOT_IN_FORMATION = StatusFlags.FAILSAFE | StatusFlags.PATH_COMPLETE
+
+
+@dataclass(frozen=True, slots=True)
+class FleetEvent:
+    """A change worth a log line and a STATUSTEXT."""
+
+    warning: bool
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class CoordinatorOutput:
+    formation: FormationOutput
+    along: AlongTrack
+    neighbours_live: frozenset[str]
+    split: bool
+
+
+class Coordinator:
+    """The pure side: peer table + slot + law, and the bookkeeping of what changed."""
+
+    def __init__(
+        self, ship: ResolvedShip, table: PeerTable, boot_epoch: int, reference: Path | None = None
+    ) -> None:
+        if ship.fleet is None:
+            raise ValueError("fleet: this ship file names no fleet")
+        self.fleet = ship.fleet
+        self.boat_id = ship.config.boat_id
+        self.table = table
+        self.boot_epoch = boot_epoch
+        self.frame: LocalFrame = ship.frame
+        self.reference = reference or build_path(ship.path)
+        spec = ship.fleet.config.formation
+        self.member = FormationMember.from_spec(spec, self.boat_id)
+        self.listens = spec.listens_to()
+        self._seq = 0
+        self._w_ref: float | None = None
+        self._live: frozenset[str] = frozenset()
+        self._split = False
+        self._fallback = False
+        self._started = False
+        self.fallbacks = 0  # times this boat fell back to u_c = u_d
+        self.events: list[FleetEvent] = []
+
+    def progress(self, nav: NavState) -> AlongTrack:
+        w0 = self._w_ref if self._w_ref is not None else self.reference.nearest(nav.x_m, nav.y_m)
+        at = along_track(self.reference, nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, w0)
+        self._w_ref = at.w
+        return at
+
+    def update(self, t_fleet_s: float, nav: NavState, u_d_mps: float) -> CoordinatorOutput:
+        """u_c for this tick from the neighbours that are live now (METHOD 6.2-6.3)."""
+        at = self.progress(nav)
+        fresh = self.table.live_neighbours(t_fleet_s)
+        usable = {
+            b: NeighbourState(p.s_m, p.s_dot_mps, p.t_fleet_s)
+            for b, p in fresh.items()
+            if not (StatusFlags(p.flags) & _NOT_IN_FORMATION)
+        }
+        out = self.member.speed_command(t_fleet_s, at, usable, u_d_mps)
+        live = frozenset(usable)
+        split = not has_spanning_tree(
+            self.listens, self.table.live_boats(t_fleet_s) | {self.boat_id}
+        )
+        self._note_changes(live, split, out.fallback)
+        return CoordinatorOutput(out, at, live, split)
+
+    def _note_changes(self, live: frozenset[str], split: bool, fallback: bool) -> None:
+        events = self.events
+        if not self._started:
+            self._started = True
+            if live:
+                events.append(FleetEvent(False, f"fleet: neighbours {','.join(sorted(live))}"))
+        else:
+            for b in sorted(self._live - live):
+                events.append(FleetEvent(True, f"fleet: lost {b}"))
+            for b in sorted(live - self._live):
+                events.append(FleetEvent(False, f"fleet: {b} back"))
+        if split != self._split:
+            events.append(
+                FleetEvent(True, "fleet: graph split")
+                if split
+                else FleetEvent(False, "fleet: graph whole")
+            )
+        if fallback != self._fallback:
+            if fallback:
+                self.fallbacks += 1
+            events.append(
+                FleetEvent(True, "fleet: no neighbour, u_c = u_d")
+                if fallback
+                else FleetEvent(False, "fleet: coordinating")
+            )
+        self._live, self._split, self._fallback = live, split, fallback
+
+    def sample(self, t_fleet_s: float, nav: NavState | None, flags: StatusFlags) -> PeerSample:
+        """This boat's state for its neighbours (METHOD 6.3 "Messages"); NaN-free by design."""
+        self._seq = (self._seq + 1) & 0xFFFFFFFF
+        if nav is None:
+            # No estimate yet (or lost): say so, with a position nobody may use.
+            s, s_dot, lat, lon, heading, speed = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            flags |= StatusFlags.FAILSAFE
+        else:
+            at = self.progress(nav)
+            s, s_dot = at.s_m, at.s_dot_mps
+            lat, lon = self.frame.to_geodetic(nav.x_m, nav.y_m)
+            heading = math.atan2(math.sin(nav.psi_rad), math.cos(nav.psi_rad)) % (2 * math.pi)
+            speed = math.hypot(nav.vg_x_mps, nav.vg_y_mps)
+        return PeerSample(
+            fleet_id=self.fleet.config.fleet_id,
+            boat_id=self.boat_id,
+            boot_epoch=self.boot_epoch,
+            seq=self._seq,
+            t_fleet_s=t_fleet_s,
+            s_m=s,
+            s_dot_mps=s_dot,
+            lat_deg=lat,
+            lon_deg=lon,
+            heading_rad=heading,
+            speed_mps=speed,
+            flags=int(flags),
+        )
+
+    def take_events(self) -> list[FleetEvent]:
+        events, self.events = self.events, []
+        return events
+
+    @property
+    def split(self) -> bool:
+        return self._split
+
+    @property
+    def live(self) -> frozenset[str]:
+        return self._live
+
+
+class FleetAgent:
+    """The shell: one zenoh link, drained and fed once per control tick."""
+
+    def __init__(self, coordinator: Coordinator, link: FleetLink) -> None:
+        self.coordinator = coordinator
+        self.link = link
+
+    def receive(self, t_fleet_s: float) -> None:
+        self.link.drain(t_fleet_s)
+
+    def send(self, t_fleet_s: float, nav: NavState | None, flags: StatusFlags) -> None:
+        if self.link.publish_due(t_fleet_s):
+            self.link.publish(self.coordinator.sample(t_fleet_s, nav, flags))
+
+    def counters(self) -> dict[str, int]:
+        table = self.coordinator.table
+        return {
+            "accepted": table.accepted,
+            "fallbacks": self.coordinator.fallbacks,
+            **{f"rejected_{k}": v for k, v in sorted(table.rejections.items())},
+            **{f"link_{k}": v for k, v in sorted(self.link.counters.items())},
+        }
+
+    def close(self) -> None:
+        self.link.close()

@@ -1,0 +1,86 @@
+"""Fleet files and formation ship files: resolution, `--check`, and errors naming file and key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from onboard.cli import check_report
+from onboard.config import load_ship
+from onboard.schema import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config"
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 5])
+def test_shipped_formation_ships_resolve(k: int) -> None:
+    ship = load_ship(CONFIG / f"ship{k}.yaml")
+    assert ship.fleet is not None
+    assert ship.config.boat_id == f"usv{k}"
+    expected_l = {1: 113.137, 2: 56.569, 3: 0.0, 4: -56.569, 5: -113.137}[k]
+    assert ship.fleet.slot.lateral_m == pytest.approx(expected_l, abs=1e-3)
+    chain = {1: {"usv2"}, 2: {"usv1", "usv3"}, 3: {"usv2", "usv4"}, 4: {"usv3", "usv5"}}
+    assert ship.fleet.neighbours == frozenset(chain.get(k, {"usv4"}))
+    assert ship.mission.speed_mps == pytest.approx(5.1444, abs=1e-3)
+
+
+def test_check_prints_slot_offset_path_and_neighbours() -> None:
+    text = "\n".join(check_report(load_ship(CONFIG / "ship2.yaml")))
+    assert "slot        along -56.57 m, lateral +56.57 m" in text
+    assert "neighbours  usv1, usv3" in text
+    assert "offset path (-667.1, 747.1) -> (3575.5, -3495.5) m" in text
+    assert "checks      OK" in text
+
+
+def _write(tmp_path: Path, ship_mutate: Any = None, fleet_mutate: Any = None) -> Path:
+    fleet: dict[str, Any] = yaml.safe_load((CONFIG / "fleets" / "paper-formation.yaml").read_text())
+    if fleet_mutate is not None:
+        fleet_mutate(fleet)
+    (tmp_path / "fleet.yaml").write_text(yaml.safe_dump(fleet))
+    ship: dict[str, Any] = yaml.safe_load((CONFIG / "ship2.yaml").read_text())
+    ship["vessel"] = str(CONFIG / "vessels" / "paper-model.yaml")
+    ship["fleet"]["file"] = "fleet.yaml"
+    if ship_mutate is not None:
+        ship_mutate(ship)
+    path = tmp_path / "ship.yaml"
+    path.write_text(yaml.safe_dump(ship))
+    return path
+
+
+CURVE = [[0, 0], [100, 100], [150, 200], [150, 300], [200, 400], [250, 600]]
+
+
+@pytest.mark.parametrize(
+    ("ship_mutate", "fleet_mutate", "file", "key", "reason"),
+    [
+        (lambda s: s["fleet"].update(file="nope.yaml"), None, "ship", "fleet.file", "does not exist"),
+        (lambda s: s.update(boat_id="usv9"), None, "fleet", "formation.slots", "no slot for boat"),
+        (lambda s: s.update(mission={"speed_mps": 2}), None, "ship", "mission", "fleet file"),
+        (None, lambda f: f["formation"].update(graph=["usv1-usv7"]), "fleet", "formation.graph",
+         "no slot"),
+        (None, lambda f: f["formation"]["slots"]["usv1"].update(along_m=3), "fleet",
+         "formation.slots.usv1.distance_m", "either"),
+        (None, lambda f: f.update(path={"waypoints": CURVE}), "fleet", "formation.slots",
+         "minimum radius"),
+        (None, lambda f: f.pop("fleet_id"), "fleet", "fleet_id", "missing"),
+        (None, lambda f: f["formation"]["coordination"].update(ell_m=0), "fleet",
+         "formation.coordination.ell_m", "> 0"),
+        (lambda s: s["fleet"]["zenoh"].update(mode="mesh"), None, "ship", "fleet.zenoh.mode", ""),
+        (lambda s: s["fleet"]["zenoh"].update(publish_rate_hz=1), None, "ship",
+         "fleet.zenoh.publish_rate_hz", ""),
+    ],
+)  # fmt: skip
+def test_fleet_config_errors_name_file_key_and_reason(
+    tmp_path: Path, ship_mutate: Any, fleet_mutate: Any, file: str, key: str, reason: str
+) -> None:
+    path = _write(tmp_path, ship_mutate, fleet_mutate)
+    with pytest.raises(ConfigError) as info:
+        load_ship(path)
+    err = info.value
+    assert err.source.endswith("ship.yaml" if file == "ship" else "fleet.yaml"), str(err)
+    assert err.key == key, str(err)
+    assert reason in err.reason, str(err)
