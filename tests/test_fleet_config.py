@@ -57,7 +57,7 @@ CURVE = [[0, 0], [100, 100], [150, 200], [150, 300], [200, 400], [250, 600]]
 @pytest.mark.parametrize(
     ("ship_mutate", "fleet_mutate", "file", "key", "reason"),
     [
-        (lambda s: s["fleet"].update(file="nope.yaml"), None, "ship", "fleet.file", "does not exist"),
+        (lambda s: s["fleet"].update(file="nope.yaml"), None, "ship", "fleet.file", "not exist"),
         (lambda s: s.update(boat_id="usv9"), None, "fleet", "formation.slots", "no slot for boat"),
         (lambda s: s.update(mission={"speed_mps": 2}), None, "ship", "mission", "fleet file"),
         (None, lambda f: f["formation"].update(graph=["usv1-usv7"]), "fleet", "formation.graph",

@@ -1,0 +1,523 @@
+"""The boat-to-boat fleet link: which peer states the control law may use (DESIGN.md section 4).
+
+Two halves:
+
+- `PeerTable` is pure (no I/O, time passed in, fleet time throughout): it validates every payload
+  (`peer_codec.decode`, then fleet, boat, key binding, timestamp window, replay and boot epoch) and
+  keeps only the newest valid sample of each neighbour. Nothing else reaches the control law.
+- `FleetLink` is the Zenoh adapter. Zenoh's callbacks only copy (key, bytes) into bounded queues;
+  `drain()` moves them into the table on the loop thread, so validation and all table state live on
+  one thread and a flood can cost at most the oldest queued messages (counted as "queue-overflow").
+
+Key layout (`prefix` = `ZenohConfig.key_prefix`, default "usv"):
+
+    {prefix}/{fleet}/{boat}/state   put: one peer_codec payload per publish period
+    {prefix}/{fleet}/{boat}/alive   liveliness token, held while the boat's session is up
+
+A boat subscribes to `{prefix}/{fleet}/*/state` (remote origin only: its own puts are not looped
+back) and to the liveliness of `{prefix}/{fleet}/*/alive` with history, so tokens that existed
+before it started are reported too. The boat id in a sample must equal the key's boat chunk
+("wrong-boat"): with an access-control rule binding `{prefix}/{fleet}/{boat}/**` to that boat's
+certificate (mTLS, see DESIGN.md), this is what stops one boat speaking for another.
+
+Liveliness rule: a boat whose token has been seen to go is not live until it comes back, whatever
+samples still arrive; a boat never heard of by liveliness yet counts on its samples alone (tokens
+and the first samples race at start-up, and a missing token must not veto a fresh, valid state).
+
+Wall time: Zenoh's lease and reconnect period run on wall time while fleet time on the bench runs
+`wall_time_scale` times faster, so both are divided by the scale, with floors (`LEASE_FLOOR_S`,
+`RETRY_FLOOR_S`): this machine's scheduler stalls a process ~100 ms now and then, and a lease of a
+couple of stalls would drop healthy links. Above the floor, link loss is detected after the same
+fleet time as at sea; where a floor binds, later (lease 1 s at 10x: 0.25 s wall = 2.5 s fleet).
+"""
+
+from __future__ import annotations
+
+import atexit
+import collections
+import json
+import math
+import secrets
+import threading
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+from onboard.peer_codec import (
+    MAX_PAYLOAD_BYTES,
+    PeerSample,
+    Rejection,
+    decode,
+    encode,
+    is_valid_id,
+)
+from onboard.schema import num
+
+if TYPE_CHECKING:
+    import zenoh
+
+__all__ = [
+    "LEASE_FLOOR_S",
+    "RETRY_FLOOR_S",
+    "FleetLink",
+    "PeerTable",
+    "ZenohConfig",
+    "alive_key",
+    "build_zenoh_config",
+    "new_boot_epoch",
+    "scaled_timing",
+    "state_key",
+]
+
+LEASE_FLOOR_S = 0.5  # wall s: this VM stalls processes ~0.1 s; 0.25 s dropped healthy links
+RETRY_FLOOR_S = 0.05
+OLD_EPOCHS_KEPT = 16
+
+
+def new_boot_epoch() -> int:
+    """A fresh u64 per start of usv-onboard, so peers tell a restarted boat from a replay."""
+    return secrets.randbits(64)
+
+
+# --------------------------------------------------------------------------- the pure table
+
+
+@dataclass
+class _BoatState:
+    epoch: int
+    last_seq: int
+    last_t_fleet_s: float
+    sample: PeerSample
+    old_epochs: collections.deque[int] = field(
+        default_factory=lambda: collections.deque(maxlen=OLD_EPOCHS_KEPT)
+    )
+
+
+class PeerTable:
+    """Validates peer payloads and keeps the newest valid sample of each fleet boat."""
+
+    def __init__(
+        self,
+        fleet_id: str,
+        self_id: str,
+        fleet_boats: frozenset[str],
+        neighbours: frozenset[str],
+        stale_after_s: float = 2.0,
+        max_future_s: float = 0.5,
+    ) -> None:
+        if not is_valid_id(fleet_id):
+            raise ValueError(f"fleet_id: not a valid id ({fleet_id!r})")
+        bad = sorted(b for b in fleet_boats if not is_valid_id(b))
+        if bad:
+            raise ValueError(f"fleet_boats: not valid ids: {bad}")
+        if self_id not in fleet_boats:
+            raise ValueError(f"self_id: {self_id!r} is not one of fleet_boats")
+        stray = sorted(neighbours - fleet_boats)
+        if stray or self_id in neighbours:
+            raise ValueError(f"neighbours: must be other fleet boats (got {sorted(neighbours)})")
+        if not (math.isfinite(stale_after_s) and stale_after_s > 0.0):
+            raise ValueError(f"stale_after_s: must be > 0 (got {stale_after_s!r}) [s]")
+        if not (math.isfinite(max_future_s) and max_future_s >= 0.0):
+            raise ValueError(f"max_future_s: must be >= 0 (got {max_future_s!r}) [s]")
+        self.fleet_id = fleet_id
+        self.self_id = self_id
+        self.fleet_boats = fleet_boats
+        self.neighbours = neighbours
+        self.stale_after_s = stale_after_s
+        self.max_future_s = max_future_s
+        self.rejections: collections.Counter[str] = collections.Counter()
+        self.accepted = 0
+        self._boats: dict[str, _BoatState] = {}
+        self._alive: dict[str, bool] = {}
+
+    def count_rejection(self, reason: str) -> None:
+        """Count a rejection found outside `offer` (e.g. a key that does not parse)."""
+        self.rejections[reason] += 1
+
+    def offer(self, key_boat: str, payload: bytes, now_fleet_s: float) -> str | None:
+        """Validate one payload received on `key_boat`'s key; None if accepted, else the reason.
+
+        "not-neighbour" is not an error: the sample is valid and counts for `live_boats`, but the
+        control law does not get it.
+        """
+        reason = self._check(key_boat, payload, now_fleet_s)
+        if reason is None:
+            self.accepted += 1
+        else:
+            self.rejections[reason] += 1
+        return reason
+
+    def _check(self, key_boat: str, payload: bytes, now_fleet_s: float) -> str | None:
+        got = decode(payload)
+        if isinstance(got, Rejection):
+            return got.reason
+        s = got
+        if s.fleet_id != self.fleet_id:
+            return "fleet"
+        if s.boat_id not in self.fleet_boats:
+            return "unknown-boat"
+        if s.boat_id != key_boat:
+            return "wrong-boat"
+        if s.boat_id == self.self_id:
+            return "self"
+        if s.t_fleet_s > now_fleet_s + self.max_future_s:
+            return "future"
+        if now_fleet_s - s.t_fleet_s > self.stale_after_s:
+            return "stale"
+        st = self._boats.get(s.boat_id)
+        if st is None:
+            self._boats[s.boat_id] = _BoatState(s.boot_epoch, s.seq, s.t_fleet_s, s)
+        elif s.boot_epoch == st.epoch:
+            if s.seq <= st.last_seq or s.t_fleet_s < st.last_t_fleet_s:
+                return "replay"
+            st.last_seq, st.last_t_fleet_s, st.sample = s.seq, s.t_fleet_s, s
+        elif s.boot_epoch in st.old_epochs:
+            return "old-epoch"
+        elif s.t_fleet_s < st.last_t_fleet_s:
+            return "replay"  # an epoch we never saw, older than what we have: not a restart
+        else:  # the boat restarted: its old epoch is superseded for good
+            st.old_epochs.append(st.epoch)
+            st.epoch, st.last_seq, st.last_t_fleet_s, st.sample = (
+                s.boot_epoch,
+                s.seq,
+                s.t_fleet_s,
+                s,
+            )
+        if s.boat_id not in self.neighbours:
+            return "not-neighbour"
+        return None
+
+    def set_alive(self, boat: str, alive: bool) -> None:
+        """A boat's liveliness token appeared (True) or went (False); other ids are ignored."""
+        if boat in self.fleet_boats:
+            self._alive[boat] = alive
+
+    def liveliness(self, boat: str) -> bool | None:
+        """The boat's token state: True/False, or None if liveliness never reported it."""
+        return self._alive.get(boat)
+
+    def newest(self, boat: str) -> PeerSample | None:
+        """The newest valid sample of a boat, however old (for status and tests)."""
+        st = self._boats.get(boat)
+        return None if st is None else st.sample
+
+    def _fresh(self, boat: str, now_fleet_s: float) -> PeerSample | None:
+        st = self._boats.get(boat)
+        if st is None or now_fleet_s - st.sample.t_fleet_s > self.stale_after_s:
+            return None
+        return st.sample
+
+    def live_neighbours(self, now_fleet_s: float) -> dict[str, PeerSample]:
+        """Newest sample of each neighbour whose token has not gone and whose sample is fresh."""
+        out: dict[str, PeerSample] = {}
+        for boat in sorted(self.neighbours):
+            if self._alive.get(boat) is False:
+                continue
+            sample = self._fresh(boat, now_fleet_s)
+            if sample is not None:
+                out[boat] = sample
+        return out
+
+    def live_boats(self, now_fleet_s: float) -> frozenset[str]:
+        """Fleet boats that look live from here (self included), for graph-split reporting.
+
+        Live: a fresh valid sample and a token that has not gone. A token alone is not enough:
+        a frozen process keeps its token until the lease (wall time) runs out, while its
+        samples go stale on the fleet clock.
+        """
+        live = {self.self_id}
+        for boat in self.fleet_boats:
+            if self._alive.get(boat) is not False and self._fresh(boat, now_fleet_s) is not None:
+                live.add(boat)
+        return frozenset(live)
+
+
+# --------------------------------------------------------------------------- the Zenoh adapter
+
+
+def _check_endpoints(name: str, endpoints: tuple[str, ...]) -> None:
+    for ep in endpoints:
+        proto, sep, addr = ep.partition("/")
+        if not (sep and proto and addr) or any(c.isspace() for c in ep):
+            raise ValueError(f"{name}: not a Zenoh endpoint like 'tcp/10.0.0.2:7447' ({ep!r})")
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """How a boat joins the fleet's Zenoh network; times are wall time at sea."""
+
+    mode: Literal["peer", "router", "client"] = "peer"
+    listen: tuple[str, ...] = ()  # empty: Zenoh's default (a peer listens on tcp/[::]:0)
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    gossip: bool = True
+    lease_s: float = num(1.0, min=0.1, max=60.0, unit="s", doc="transport/link/tx/lease")
+    connect_retry_s: float = num(0.2, min=0.01, max=60.0, unit="s", doc="connect/retry period")
+    publish_rate_hz: float = num(20.0, min=5.0, max=200.0, unit="Hz")
+    key_prefix: str = "usv"
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "router", "client"):
+            raise ValueError(f"mode: must be 'peer', 'router' or 'client' (got {self.mode!r})")
+        _check_endpoints("listen", self.listen)
+        _check_endpoints("connect", self.connect)
+        for name, value, lo, hi in (
+            ("lease_s", self.lease_s, 0.1, 60.0),
+            ("connect_retry_s", self.connect_retry_s, 0.01, 60.0),
+            ("publish_rate_hz", self.publish_rate_hz, 5.0, 200.0),
+        ):
+            if not (math.isfinite(value) and lo <= value <= hi):
+                raise ValueError(f"{name}: must be in [{lo}, {hi}] (got {value!r})")
+        if not all(is_valid_id(chunk) for chunk in self.key_prefix.split("/")):
+            raise ValueError(
+                f"key_prefix: must be '/'-separated chunks of [A-Za-z0-9_-] ({self.key_prefix!r})"
+            )
+        if self.mode == "client" and self.listen:
+            raise ValueError("listen: a client does not listen; use mode 'peer' or 'router'")
+
+
+def state_key(prefix: str, fleet: str, boat: str) -> str:
+    return f"{prefix}/{fleet}/{boat}/state"
+
+
+def alive_key(prefix: str, fleet: str, boat: str) -> str:
+    return f"{prefix}/{fleet}/{boat}/alive"
+
+
+def scaled_timing(cfg: ZenohConfig, wall_time_scale: float) -> tuple[float, float]:
+    """(lease_s, connect_retry_s) in wall time for a rig running `wall_time_scale` x real time."""
+    if not (math.isfinite(wall_time_scale) and wall_time_scale > 0.0):
+        raise ValueError(f"wall_time_scale: must be > 0 (got {wall_time_scale!r})")
+    lease_s = max(cfg.lease_s / wall_time_scale, LEASE_FLOOR_S)
+    retry_s = max(cfg.connect_retry_s / wall_time_scale, RETRY_FLOOR_S)
+    return lease_s, retry_s
+
+
+def build_zenoh_config(cfg: ZenohConfig, wall_time_scale: float = 1.0) -> zenoh.Config:
+    """The zenoh.Config for `cfg`: only the keys we decide, the rest stays Zenoh's default."""
+    import zenoh
+
+    lease_s, retry_s = scaled_timing(cfg, wall_time_scale)
+    retry_ms = max(1, round(retry_s * 1000.0))
+    settings: dict[str, Any] = {
+        "mode": cfg.mode,
+        "connect/endpoints": list(cfg.connect),
+        # A constant period, no back-off: a boat coming back into radio range relinks at once.
+        "connect/retry": {
+            "period_init_ms": retry_ms,
+            "period_max_ms": retry_ms,
+            "period_increase_factor": 1.0,
+        },
+        "scouting/multicast/enabled": cfg.multicast_scouting,
+        "scouting/gossip/enabled": cfg.gossip,
+        # One link per pair of peers, not two (DESIGN.md section 4).
+        "scouting/gossip/autoconnect_strategy": {
+            "peer": {"to_router": "always", "to_peer": "greater-zid"}
+        },
+        "transport/link/tx/lease": max(1, round(lease_s * 1000.0)),
+    }
+    if cfg.listen:
+        settings["listen/endpoints"] = list(cfg.listen)
+    zcfg = zenoh.Config()
+    for key, value in settings.items():
+        zcfg.insert_json5(key, json.dumps(value))
+    return zcfg
+
+
+def _close(session: Any) -> None:
+    """session.close(), through Any: the zenoh stubs leave it untyped."""
+    session.close()
+
+
+class FleetLink:
+    """This boat's Zenoh session: publishes its state, feeds peers' payloads into a PeerTable.
+
+    Call `close()` on every exit path (or use it as a context manager): a process whose session
+    still has a callback subscriber hangs at exit. An atexit hook closes it as a last resort.
+    """
+
+    QUEUE_LEN = 1024
+
+    def __init__(
+        self,
+        cfg: ZenohConfig,
+        table: PeerTable,
+        wall_time_scale: float = 1.0,
+        queue_len: int = QUEUE_LEN,
+    ) -> None:
+        """`wall_time_scale`: the rig's speed factor (1 at sea); see `scaled_timing`."""
+        self.lease_s, self.connect_retry_s = scaled_timing(cfg, wall_time_scale)
+        if queue_len < 1:
+            raise ValueError(f"queue_len: must be >= 1 (got {queue_len})")
+        self.cfg = cfg
+        self.table = table
+        self.wall_time_scale = wall_time_scale
+        self.counters: collections.Counter[str] = collections.Counter()
+        prefix, fleet = cfg.key_prefix, table.fleet_id
+        self.state_key = state_key(prefix, fleet, table.self_id)
+        self.alive_key = alive_key(prefix, fleet, table.self_id)
+        self._state_head = f"{prefix}/{fleet}/"
+        # Written by Zenoh's threads (deque.append is atomic), read by the loop thread only.
+        self._rx: collections.deque[tuple[str, bytes | None]] = collections.deque(maxlen=queue_len)
+        self._rx_alive: collections.deque[tuple[str, bool]] = collections.deque(maxlen=queue_len)
+        self._overflow_lock = threading.Lock()
+        self._overflow = 0
+        self._session: zenoh.Session | None = None
+        self._entities: list[Any] = []  # undeclared when collected: keep every one
+        self._publisher: zenoh.Publisher | None = None
+        self._last_publish_t_fleet_s = -math.inf
+        self._opened = False
+
+    # ----------------------------------------------------------- lifecycle
+
+    def open(self) -> None:
+        """Open the session and declare publisher, token and both subscribers."""
+        import zenoh
+
+        if self._opened:
+            raise RuntimeError("FleetLink.open: already opened (a link opens once)")
+        self._opened = True
+        session = zenoh.open(build_zenoh_config(self.cfg, self.wall_time_scale))
+        self._session = session
+        atexit.register(self.close)
+        try:
+            prefix, fleet = self.cfg.key_prefix, self.table.fleet_id
+            self._publisher = session.declare_publisher(self.state_key, express=True)
+            self._entities.append(self._publisher)
+            self._entities.append(
+                session.declare_subscriber(
+                    state_key(prefix, fleet, "*"),
+                    self._on_state,
+                    allowed_origin=zenoh.Locality.REMOTE,
+                )
+            )
+            liveliness = session.liveliness()
+            self._entities.append(
+                liveliness.declare_subscriber(
+                    alive_key(prefix, fleet, "*"), self._on_alive, history=True
+                )
+            )
+            self._entities.append(liveliness.declare_token(self.alive_key))
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Close the session (idempotent); callbacks stop, peers see our token go at once."""
+        session, self._session = self._session, None
+        self._publisher = None
+        entities, self._entities = self._entities, []
+        if session is None:
+            return
+        atexit.unregister(self.close)
+        try:
+            for entity in reversed(entities):
+                try:
+                    entity.undeclare()
+                except Exception:
+                    self.counters["close-error"] += 1
+        finally:
+            _close(session)
+
+    def __enter__(self) -> FleetLink:
+        self.open()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._session is not None
+
+    # ----------------------------------------------------------- Zenoh's threads
+
+    def _push_overflow(self) -> None:
+        with self._overflow_lock:  # held for an increment only: never blocks Zenoh
+            self._overflow += 1
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload
+        # Do not copy a flood's megabytes: an oversize payload is queued as None ("size").
+        data = payload.to_bytes() if len(payload) <= MAX_PAYLOAD_BYTES else None
+        if len(self._rx) == self._rx.maxlen:
+            self._push_overflow()
+        self._rx.append((str(sample.key_expr), data))
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        import zenoh
+
+        if len(self._rx_alive) == self._rx_alive.maxlen:
+            self._push_overflow()
+        self._rx_alive.append((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+    # ----------------------------------------------------------- the loop thread
+
+    def _boat_of(self, key: str, suffix: str) -> str | None:
+        if not (key.startswith(self._state_head) and key.endswith(suffix)):
+            return None
+        boat = key[len(self._state_head) : len(key) - len(suffix)]
+        return boat if is_valid_id(boat) else None
+
+    def drain(self, now_fleet_s: float) -> int:
+        """Validate everything queued since the last call into the table; returns how many."""
+        n = 0
+        for _ in range(len(self._rx_alive)):
+            key, alive = self._rx_alive.popleft()
+            n += 1
+            self.counters["rx-alive"] += 1
+            boat = self._boat_of(key, "/alive")
+            if boat is None or boat not in self.table.fleet_boats:
+                self.counters["alive-ignored"] += 1
+            else:
+                self.table.set_alive(boat, alive)
+        for _ in range(len(self._rx)):
+            key, payload = self._rx.popleft()
+            n += 1
+            self.counters["rx"] += 1
+            boat = self._boat_of(key, "/state")
+            if boat is None:
+                self.table.count_rejection("bad-key")
+            elif payload is None:
+                self.table.count_rejection("size")
+            else:
+                self.table.offer(boat, payload, now_fleet_s)
+        with self._overflow_lock:
+            overflow, self._overflow = self._overflow, 0
+        if overflow:
+            self.counters["queue-overflow"] += overflow
+        return n
+
+    def publish_due(self, t_fleet_s: float) -> bool:
+        """True once a publish period (fleet time) has passed since the last publish."""
+        return t_fleet_s - self._last_publish_t_fleet_s >= 1.0 / self.cfg.publish_rate_hz - 1e-9
+
+    def publish(self, sample: PeerSample) -> None:
+        """Send our state; a bad sample or a Zenoh error is counted, never raised into the loop."""
+        if self._publisher is None:
+            raise RuntimeError("FleetLink.publish: not open")
+        try:
+            payload = encode(sample)
+        except ValueError:
+            self.counters["publish-invalid"] += 1
+            return
+        try:
+            self._publisher.put(payload)
+        except Exception:
+            self.counters["publish-error"] += 1
+            return
+        self._last_publish_t_fleet_s = sample.t_fleet_s
+        self.counters["published"] += 1
+
+    def peers_connected(self) -> int:
+        """Zenoh nodes (peers and routers) this session has a transport to right now."""
+        if self._session is None:
+            return 0
+        info = self._session.info
+        return len(info.peers_zid()) + len(info.routers_zid())
+
+    def connected_zids(self) -> list[str]:
+        """Zenoh ids of connected nodes, for status and logs."""
+        if self._session is None:
+            return []
+        info = self._session.info
+        return [str(z) for z in (*info.peers_zid(), *info.routers_zid())]
