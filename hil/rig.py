@@ -14,6 +14,7 @@ import contextlib
 import ctypes
 import json
 import math
+import os
 import shutil
 import signal
 import socket
@@ -42,6 +43,7 @@ from onboard.vessel import VesselModel
 
 Progress = Callable[[str], None]
 _PR_SET_PDEATHSIG = 1
+_CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
@@ -57,8 +59,26 @@ class Child:
     log_path: Path
     proc: subprocess.Popen[bytes] | None = None
     _log: IO[bytes] | None = None
+    cpu_done_s: float = 0.0  # CPU of earlier incarnations (a restarted process)
+    _cpu_now_s: float = 0.0  # the running one's, as last sampled
+
+    def sample_cpu(self) -> None:
+        """User + system CPU of the running process, from /proc (Linux)."""
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        try:
+            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            self._cpu_now_s = (int(fields[11]) + int(fields[12])) / _CLK_TCK
+        except (OSError, IndexError, ValueError):
+            pass
+
+    @property
+    def cpu_s(self) -> float:
+        return self.cpu_done_s + self._cpu_now_s
 
     def start(self) -> None:
+        self.cpu_done_s += self._cpu_now_s
+        self._cpu_now_s = 0.0
         self._log = open(self.log_path, "ab")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(
             self.argv,
@@ -339,6 +359,7 @@ def run_variant(
             rogue.start()
         faults = sorted(cfg.hil.process_faults, key=lambda f: f.at_s)
         next_report = 0.0
+        last_cpu_sample = time.monotonic()
         while serve.alive():
             now = clock.now_s()
             while faults and now >= faults[0].at_s:
@@ -357,6 +378,10 @@ def run_variant(
                     raise RuntimeError(
                         f"rig: usv-onboard for {b} exited with {code}; see {child.log_path}"
                     )
+            if time.monotonic() - last_cpu_sample >= 1.0:
+                for child in (serve, *onboards.values(), *([rogue] if rogue else [])):
+                    child.sample_cpu()
+                last_cpu_sample = time.monotonic()
             time.sleep(0.02)
         clock.close()
     finally:
@@ -406,6 +431,11 @@ def run_variant(
         "exit_codes": {"serve": serve_code, **codes},
         "events": events,
         "serve": serve_stats,
+        # CPU seconds per process over the run (sampled once a wall second), for bench/.
+        "cpu_s": {
+            c.name: round(c.cpu_s, 3)
+            for c in (serve, *onboards.values(), *([rogue] if rogue else []))
+        },
     }
 
 

@@ -146,7 +146,7 @@ class SharedClock:
         last_t = -1.0
         last_progress = time.monotonic()
         while True:
-            now, _, flags = self._read()
+            now, speed, flags = self._read()
             if now >= t_s:
                 return True
             if flags & FLAG_FINISHED:
@@ -155,7 +155,10 @@ class SharedClock:
                 last_t, last_progress = now, time.monotonic()
             elif time.monotonic() - last_progress > self.STALL_TIMEOUT_S:
                 return False
-            time.sleep(self.POLL_S)
+            # Sleep half the wall time still expected, then look again: a fixed fine poll cost
+            # each process ~10 % of a core, which five boats on two cores cannot afford.
+            expected_wall_s = (t_s - now) / speed if speed > 0.0 else 0.0
+            time.sleep(min(max(0.5 * expected_wall_s, self.POLL_S), 0.05))
 
     def close(self) -> None:
         self._map.close()

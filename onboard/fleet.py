@@ -40,6 +40,7 @@ from onboard.peers import FleetLink, PeerTable
 log = logging.getLogger("usv.fleet")
 
 _NOT_IN_FORMATION = StatusFlags.FAILSAFE | StatusFlags.PATH_COMPLETE
+_MAX_AGE_SAMPLES = 200_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +84,8 @@ class Coordinator:
         self._started = False
         self.fallbacks = 0  # times this boat fell back to u_c = u_d
         self.events: list[FleetEvent] = []
+        # Age of each neighbour's sample at the moment the law uses it [fleet s] (bench/).
+        self.peer_ages_s: list[float] = []
 
     def progress(self, nav: NavState) -> AlongTrack:
         w0 = self._w_ref if self._w_ref is not None else self.reference.nearest(nav.x_m, nav.y_m)
@@ -100,6 +103,8 @@ class Coordinator:
             if not (StatusFlags(p.flags) & _NOT_IN_FORMATION)
         }
         out = self.member.speed_command(t_fleet_s, at, usable, u_d_mps)
+        if len(self.peer_ages_s) < _MAX_AGE_SAMPLES:
+            self.peer_ages_s.extend(t_fleet_s - n.t_fleet_s for n in usable.values())
         live = frozenset(usable)
         split = not has_spanning_tree(
             self.listens, self.table.live_boats(t_fleet_s) | {self.boat_id}
@@ -189,9 +194,19 @@ class FleetAgent:
         if self.link.publish_due(t_fleet_s):
             self.link.publish(self.coordinator.sample(t_fleet_s, nav, flags))
 
-    def counters(self) -> dict[str, int]:
+    def counters(self) -> dict[str, float]:
         table = self.coordinator.table
+        ages = sorted(self.coordinator.peer_ages_s)
+        age_stats = (
+            {
+                "peer_age_ms_median": 1e3 * ages[len(ages) // 2],
+                "peer_age_ms_p99": 1e3 * ages[min(len(ages) - 1, int(0.99 * len(ages)))],
+            }
+            if ages
+            else {}
+        )
         return {
+            **age_stats,
             "accepted": table.accepted,
             "fallbacks": self.coordinator.fallbacks,
             **{f"rejected_{k}": v for k, v in sorted(table.rejections.items())},

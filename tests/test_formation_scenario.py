@@ -15,7 +15,8 @@ SCENARIO = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "paper
 
 @pytest.fixture(scope="module")
 def runs() -> dict[str, dict[str, Any]]:
-    return {r.variant: metrics_for(r, run(r)) for r in resolve(SCENARIO, None)}
+    variants = ("compensated", "uncompensated")
+    return {v: metrics_for(r, run(r)) for v in variants for r in resolve(SCENARIO, v)}
 
 
 def test_compensated_formation_converges_and_holds(runs: dict[str, dict[str, Any]]) -> None:

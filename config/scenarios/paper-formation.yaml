@@ -55,6 +55,11 @@ autopilot:
     reference_model: {enabled: true}
     thrust_lag: {enabled: true, tau_c_s: 0.175}
 
+# Each usv-onboard's estimator: this current turns through ~2 rad in ~21 s, far faster than the
+# default current random walk (0.003 m/s/sqrt(s)) can follow; 0.1 measured best (README).
+onboard:
+  estimator: {current_process: 0.1}
+
 hil:
   datum: {lat0_deg: 35.7072377, lon0_deg: 120.150320}
   speed_factor: 4
@@ -67,3 +72,18 @@ variants:
   # The paper's comparison: the same without drift compensation (gamma = 0).
   uncompensated:
     autopilot: {guidance: {gamma: 0.0}}
+  # Rig only: a rogue process publishes garbage, wrong-version, NaN, replayed and wrong-boat
+  # samples on the fleet's keys for the whole run; the compensated thresholds must still hold.
+  compensated-rogue:
+    hil: {rogue_rate_hz: 50}
+  # Rig only: SIGKILL usv5 (usv4 carries on with usv3), restart it 5 s later as systemd would;
+  # later SIGSTOP usv3 for 10 s (a silent radio: the graph splits). Each time the formation must
+  # be within 2 m again within 120 s.
+  fault-kill-stop:
+    duration_s: 470
+    hil:
+      process_faults:
+        - {boat: usv5, at_s: 200, action: kill}
+        - {boat: usv5, at_s: 205, action: restart}
+        - {boat: usv3, at_s: 335, action: stop}
+        - {boat: usv3, at_s: 345, action: cont}

@@ -1,0 +1,111 @@
+"""Five boats with real processes: `usv-hil serve` + five `usv-onboard` + zenoh on loopback.
+
+Issue #4's rig checks on the paper's formation (METHOD 9 (c)), Table 2 initial states, on the
+rig's clock at 4x; times are simulated seconds. Formation and cross-track figures come from
+the emulator's truth; when a boat noticed a neighbour go comes from that boat's own per-tick
+record (state.csv), since that is the behaviour under test.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hil.rig import run_variant
+from hil.scenario import resolve
+
+ROOT = Path(__file__).resolve().parents[1]
+FORMATION = ROOT / "config" / "scenarios" / "paper-formation.yaml"
+
+pytestmark = pytest.mark.rig
+
+
+def _rig(tmp_path_factory: pytest.TempPathFactory, name: str) -> tuple[Path, dict[str, Any]]:
+    r = resolve(FORMATION, name)[0]
+    out = tmp_path_factory.mktemp(name)
+    return out, run_variant(r, out, progress=None)
+
+
+def _records(out: Path, boat: str) -> list[dict[str, str]]:
+    """Every row of a boat's state.csv files, in run order (a restart starts a new run)."""
+    rows: list[dict[str, str]] = []
+    for run_dir in sorted((out / "records").glob(f"{boat}-*"), key=lambda p: p.stat().st_mtime):
+        with (run_dir / "state.csv").open() as fh:
+            rows += list(csv.DictReader(fh))
+    return rows
+
+
+def _first_time(rows: list[dict[str, str]], after_s: float, pred: Any) -> float | None:
+    for row in rows:
+        t = float(row["t_s"])
+        if t >= after_s and pred(row):
+            return t
+    return None
+
+
+@pytest.fixture(scope="module")
+def rogue(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    return _rig(tmp_path_factory, "compensated-rogue")
+
+
+@pytest.fixture(scope="module")
+def faults(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    return _rig(tmp_path_factory, "fault-kill-stop")
+
+
+def test_compensated_thresholds_hold_under_a_rogue_publisher(
+    rogue: tuple[Path, dict[str, Any]],
+) -> None:
+    _, doc = rogue
+    f = doc["formation"]
+    assert f["converge_time_s"] is not None and f["converge_time_s"] <= 300.0, f
+    assert f["along_track_rms_m"] <= 1.0, f
+    assert f["along_track_max_m"] <= 3.0, f
+    for boat, m in doc["boats"].items():
+        assert m["cross_track_rms_m"] <= 0.6, (boat, m)
+        assert m["peak_thrust_n"] <= 30.0 + 1e-6, (boat, m)
+        assert m["peak_torque_nm"] <= 40.0 + 1e-6, (boat, m)
+        assert m["peer_rej"] > 0, (boat, m)  # the rogue's samples were seen and rejected
+        assert m["fallbacks"] <= 1, (boat, m)  # at most the start, before neighbours appear
+
+
+def test_rogue_samples_never_reach_the_law(rogue: tuple[Path, dict[str, Any]]) -> None:
+    out, _ = rogue
+    for boat in ("usv1", "usv3", "usv5"):
+        log = (out / f"onboard_{boat}.log").read_text()
+        counters = log.split("fleet counters ")[-1].splitlines()[0]
+        for reason in ("version", "non-finite", "wrong-boat", "size"):
+            assert f'"rejected_{reason}": ' in counters, (boat, counters)
+        # Replays come back seconds later: caught as stale, or as replays within their epoch.
+        assert '"rejected_replay": ' in counters or '"rejected_stale": ' in counters, counters
+
+
+def test_killed_boat_is_dropped_and_rejoins(faults: tuple[Path, dict[str, Any]]) -> None:
+    out, doc = faults
+    rows = _records(out, "usv4")
+    noticed = _first_time(rows, 200.0, lambda r: int(r["neighbours_live"]) < 2)
+    assert noticed is not None and noticed - 200.0 <= 2.5, noticed
+    # usv4 carries on with usv3 (one neighbour, not a fallback to u_d).
+    during = [r for r in rows if 203.0 <= float(r["t_s"]) <= 205.0]
+    assert during and all(int(r["neighbours_live"]) == 1 for r in during)
+    rec = {(e["boat"], e["action"]): e for e in doc["formation"]["recovery"]}
+    restart = rec[("usv5", "restart")]
+    assert restart["recovered_after_s"] is not None and restart["recovered_after_s"] <= 120.0
+
+
+def test_silent_boat_splits_the_graph_and_rejoins(faults: tuple[Path, dict[str, Any]]) -> None:
+    out, doc = faults
+    for boat in ("usv2", "usv4"):
+        rows = _records(out, boat)
+        gone = _first_time(rows, 335.0, lambda r: int(r["neighbours_live"]) < 2)
+        assert gone is not None and gone - 335.0 <= 2.5, (boat, gone)
+    for boat in ("usv1", "usv2", "usv4", "usv5"):
+        rows = _records(out, boat)
+        split = _first_time(rows, 335.0, lambda r: r["fleet_split"] == "1")
+        assert split is not None and split < 345.0, boat
+    rec = {(e["boat"], e["action"]): e for e in doc["formation"]["recovery"]}
+    cont = rec[("usv3", "cont")]
+    assert cont["recovered_after_s"] is not None and cont["recovered_after_s"] <= 120.0
