@@ -85,6 +85,8 @@ class RecordConfig:
     tlog: bool = True
     csv: bool = True
     flush_interval_s: float = num(default=0.5, gt=0.0, max=1.0, unit="s")
+    # All runs under `dir` together; the oldest runs are removed first (never the current one).
+    max_total_mb: float = num(default=2000.0, gt=0.0, unit="MB")
 
 
 @dataclass(frozen=True)

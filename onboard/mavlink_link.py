@@ -107,6 +107,8 @@ def _default_rates() -> Mapping[str, float]:
 
 @dataclass(frozen=True)
 class Heartbeat:
+    """The flight controller's HEARTBEAT; custom_mode is Rover's mode number (Rover/mode.h)."""
+
     t_rx_s: float
     sysid: int
     compid: int
@@ -119,6 +121,11 @@ class Heartbeat:
     @property
     def armed(self) -> bool:
         return bool(self.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+# Rover mode numbers (Rover/mode.h).
+ROVER_MODE_MANUAL = 0
+ROVER_MODE_HOLD = 4
 
 
 @dataclass(frozen=True)
@@ -379,6 +386,10 @@ class LinkConfig:
     throttle_channel: PwmChannel = field(default_factory=PwmChannel)  # RC3
     fc_reverses_steering_when_reversing: bool = True  # PILOT_STEER_TYPE = 0 on the FC
     rate_request_retry_s: float = 0.5
+    # Rover enters HOLD on a GCS failsafe (our heartbeat stopped: we died or the link did) and
+    # stays there. When HOLD began while we were not in control, ask for MANUAL back; a HOLD an
+    # operator chose while we were in control is respected (README "Flight-controller modes").
+    resume_manual_from_hold: bool = True
     max_messages_per_poll: int = 1000
     reconnect_interval_s: float = 1.0
     tx_backlog_max_bytes: int = 4096

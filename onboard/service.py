@@ -12,7 +12,6 @@ holds neutral until the loop is on time again.
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -23,7 +22,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from typing import IO
 
 from onboard.autopilot import Autopilot, TickOutput
 from onboard.clock import Clock
@@ -31,6 +29,8 @@ from onboard.config import ResolvedShip
 from onboard.estimator import GnssFix, GyroSample, HeadingSample, StateEstimator
 from onboard.fleet import Coordinator, CoordinatorOutput, FleetAgent
 from onboard.mavlink_link import (
+    ROVER_MODE_HOLD,
+    ROVER_MODE_MANUAL,
     Attitude,
     FlightControllerLink,
     GlobalPosition,
@@ -41,6 +41,8 @@ from onboard.path import OffsetPath, build_path
 from onboard.path import Path as Track
 from onboard.peer_codec import StatusFlags
 from onboard.peers import FleetLink, PeerTable, new_boot_epoch
+from onboard.records import CsvRecord, new_run_dir, prune_runs
+from onboard.sdnotify import SdNotify, ServiceNotifier
 from onboard.supervisor import Health, Mode, Supervisor, Transition
 from onboard.thrusters import forces_to_normalised, normalised_to_forces
 from onboard.vessel import VesselModel
@@ -55,6 +57,14 @@ SEVERITY_INFO = 6
 # GLOBAL_POSITION_INT's velocity belongs to a GPS_RAW_INT fix only if sent within this of it;
 # an older one (its frame lost on a lossy link) would feed the filter a stale velocity.
 _VELOCITY_PAIRING_S = 0.12
+# Peer samples rejected since the last report are logged at most this often (loop time).
+_REJECTION_LOG_INTERVAL_S = 30.0
+# Asking the flight controller for MANUAL again after HOLD, at most this often.
+_MODE_REQUEST_INTERVAL_S = 2.0
+# A mode change this soon after the FC reported a failsafe was the failsafe's doing.
+_FC_FAILSAFE_MEMORY_S = 10.0
+# How often a long run re-applies the records size cap (loop time).
+_PRUNE_INTERVAL_S = 600.0
 
 RECORD_COLUMNS = (
     "t_s", "fleet_time_s", "mode", "x_m", "y_m", "psi_rad", "u_mps", "v_b_mps", "r_rad_s",
@@ -63,30 +73,6 @@ RECORD_COLUMNS = (
     "yaw_moment_nm", "throttle", "steering", "fix_age_s", "overruns",
     "s_m", "u_c_mps", "coordination_error_m", "neighbours_live", "fleet_split",
 )  # fmt: skip
-
-
-class Recorder:
-    """The state CSV: one row per tick, flushed often so a SIGKILL loses at most a second."""
-
-    def __init__(self, path: Path, flush_interval_s: float) -> None:
-        self.path = path
-        self._file: IO[str] = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._writer = csv.writer(self._file)
-        self._writer.writerow(RECORD_COLUMNS)
-        self._flush_interval_s = flush_interval_s
-        self._last_flush = time.monotonic()
-
-    def row(self, values: list[object]) -> None:
-        self._writer.writerow(values)
-        now = time.monotonic()  # wall time: what a kill or power cut takes away
-        if now - self._last_flush >= self._flush_interval_s:
-            self._file.flush()
-            self._last_flush = now
-
-    def close(self) -> None:
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
 
 
 class FcTimeMap:
@@ -125,7 +111,7 @@ class Onboard:
         ship: ResolvedShip,
         link: FlightControllerLink,
         fleet_time_s: Callable[[], float],
-        recorder: Recorder | None = None,
+        recorder: CsvRecord | None = None,
         fleet: FleetAgent | None = None,
     ) -> None:
         self.ship = ship
@@ -142,6 +128,9 @@ class Onboard:
         )
         self.autopilot = Autopilot(self.vessel, own_path, ship.autopilot)
         self._formation: CoordinatorOutput | None = None
+        self._last_out: TickOutput | None = None
+        self._last_rejection_log_s = -math.inf
+        self._logged_rejections: dict[str, int] = {}
         self.estimator = StateEstimator(self.vessel, cfg.estimator)
         self.supervisor = Supervisor(cfg.failsafe)
         self.period_s = 1.0 / cfg.loop.rate_hz
@@ -162,6 +151,10 @@ class Onboard:
         self._last_heading_report_s = -math.inf
         self._last_command_s = -math.inf
         self._last_wait_log_s = -math.inf
+        # Flight-controller mode: who put it out of MANUAL decides whether we ask for it back.
+        self._operator_has_control = False
+        self._last_mode_request_s = -math.inf
+        self._last_fc_failsafe_s = -math.inf  # the FC's own "... Failsafe" STATUSTEXT
 
     # ---- inputs ----------------------------------------------------------------------------
 
@@ -196,6 +189,8 @@ class Onboard:
                 self._on_gps_raw(t_msg, msg)
             elif isinstance(msg, StatusText):
                 log.info("flight controller: %s", msg.text)
+                if "failsafe" in msg.text.lower() and "cleared" not in msg.text.lower():
+                    self._last_fc_failsafe_s = now_s
         self._last_msg_s = t_msg
         self._predict_to(now_s)
 
@@ -241,6 +236,9 @@ class Onboard:
         elif not self.link.fc_alive(now_s):
             link_ok = False
             reasons.append("no flight-controller heartbeat")
+        elif (why_mode := self._fc_mode_problem(now_s)) is not None:
+            link_ok = False  # our commands would not reach the thrusters
+            reasons.append(why_mode)
         gnss_ok = self._last_fix_s is not None and now_s - self._last_fix_s <= fs.gnss_timeout_s
         if not gnss_ok:
             reasons.append(self._fix_reason)
@@ -250,6 +248,34 @@ class Onboard:
         if not on_time:
             reasons.append("loop stalled past overrun_fault_s")
         return Health(link_ok, gnss_ok, estimator_ok, on_time, reasons[0] if reasons else "")
+
+    def _fc_mode_problem(self, now_s: float) -> str | None:
+        """None when the FC is in MANUAL (our overrides drive it), else why not, after asking
+        for MANUAL back when a failsafe, not an operator, put it in HOLD."""
+        hb = self.link.last_fc_heartbeat
+        if hb is None or hb.custom_mode == ROVER_MODE_MANUAL:
+            self._operator_has_control = False
+            return None
+        fc_failsafe = now_s - self._last_fc_failsafe_s <= _FC_FAILSAFE_MEMORY_S
+        if self.supervisor.engaged and not fc_failsafe:
+            # It left MANUAL while we were in control, with no failsafe of its own: someone chose.
+            self._operator_has_control = True
+            log.warning(
+                "flight controller left MANUAL (mode %d): operator has control", hb.custom_mode
+            )
+            self.link.send_statustext(SEVERITY_WARNING, "USV FC left MANUAL: operator has control")
+        if (
+            hb.custom_mode == ROVER_MODE_HOLD
+            and self.cfg.link.resume_manual_from_hold
+            and not self._operator_has_control
+            and now_s - self._last_mode_request_s >= _MODE_REQUEST_INTERVAL_S
+        ):
+            log.info("flight controller in HOLD after a failsafe: requesting MANUAL")
+            self.link.send_statustext(SEVERITY_NOTICE, "USV FC in HOLD: requesting MANUAL")
+            self.link.send_set_mode(ROVER_MODE_MANUAL)
+            self._last_mode_request_s = now_s
+        owner = "operator has control" if self._operator_has_control else "waiting for MANUAL"
+        return f"flight controller in mode {hb.custom_mode}, not MANUAL ({owner})"
 
     # ---- one tick --------------------------------------------------------------------------
 
@@ -280,7 +306,7 @@ class Onboard:
                 # METHOD 6.2: the slot's speed reference from the live neighbours.
                 self._formation = self.fleet.coordinator.update(t_fleet_s, nav, u_mission)
                 u_mission = self._formation.formation.u_own_mps
-                self._announce_fleet()
+                self._announce_fleet(now_s)
             out = self.autopilot.tick(nav, now_s, u_mission)
             if out.path_complete:
                 done = self.supervisor.complete(now_s)
@@ -290,6 +316,7 @@ class Onboard:
                 throttle, steering, _ = forces_to_normalised(
                     self.cfg.thrusters, out.surge_force_n, out.yaw_moment_nm
                 )
+        self._last_out = out
         self._command(now_s, throttle, steering)
         if self.fleet is not None:
             self.fleet.send(t_fleet_s, self.estimator.nav(), self._status_flags())
@@ -310,8 +337,15 @@ class Onboard:
             flags |= StatusFlags.FALLBACK
         return flags
 
-    def _announce_fleet(self) -> None:
+    def _announce_fleet(self, now_s: float) -> None:
         assert self.fleet is not None
+        table = self.fleet.coordinator.table
+        if now_s - self._last_rejection_log_s >= _REJECTION_LOG_INTERVAL_S:
+            counts = {k: v for k, v in table.rejections.items() if k != "not-neighbour"}
+            if counts != self._logged_rejections:
+                log.warning("fleet: rejected peer samples so far %s", json.dumps(counts))
+                self._logged_rejections = counts
+            self._last_rejection_log_s = now_s
         for event in self.fleet.coordinator.take_events():
             log.log(logging.WARNING if event.warning else logging.INFO, "%s", event.text)
             severity = SEVERITY_WARNING if event.warning else SEVERITY_NOTICE
@@ -403,6 +437,25 @@ class Onboard:
              f"{throttle:.4f}", f"{steering:.4f}", f"{fix_age:.3f}", self.overruns, *f]
         )  # fmt: skip
 
+    def ready(self, now_s: float) -> bool:
+        """What systemd's READY=1 waits for: the FC link, a GNSS fix, the fleet session."""
+        fleet_ok = self.fleet is None or self.fleet.link.is_open
+        return self.link.fc_alive(now_s) and self._last_fix_s is not None and fleet_ok
+
+    def status_line(self) -> str:
+        """One line for `systemctl status`: state, cross-track error, neighbours, fence."""
+        mode = self.supervisor.mode.value
+        parts = [mode if self.supervisor.engaged else f"{mode}: {self.supervisor.reason}"]
+        if self._last_out is not None:
+            parts.append(f"xte {self._last_out.y_e_m:+.2f} m")
+            parts.append(f"u_ref {self._last_out.u_ref_mps:.2f} m/s")
+        if self.fleet is not None:
+            co = self.fleet.coordinator
+            n = len(co.member.neighbours)
+            parts.append(f"neighbours {len(co.live)}/{n}" + (" SPLIT" if co.split else ""))
+        parts.append("fence off")  # the geofence layer arrives with issue #5
+        return " | ".join(parts)
+
     def shutdown(self, now_s: float, reason: str) -> None:
         """Neutral thrust, say so, and hand the sticks back."""
         tr = self.supervisor.stop(now_s, reason)
@@ -437,17 +490,21 @@ class LoopStats:
 def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
     """The service loop. Returns the process exit code."""
     cfg = ship.config
-    run_dir = (
-        ship.records_dir
-        / f"{cfg.boat_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{os.getpid()}"
-    )
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = new_run_dir(ship.records_dir, cfg.boat_id)
+    removed = prune_runs(ship.records_dir, round(cfg.records.max_total_mb * 1e6), keep=run_dir)
+    log_handler = _run_log(run_dir)
+    if removed:
+        log.info("records: removed %d oldest run(s) to stay under %g MB", len(removed),
+                 cfg.records.max_total_mb)  # fmt: skip
+    notifier = ServiceNotifier(SdNotify.from_env())
     link = FlightControllerLink(cfg.link)
     link.open()
     if cfg.records.tlog:
         link.start_tlog(str(run_dir / "mavlink.tlog"))
     recorder = (
-        Recorder(run_dir / "state.csv", cfg.records.flush_interval_s) if cfg.records.csv else None
+        CsvRecord(run_dir / "state.csv", RECORD_COLUMNS, cfg.records.flush_interval_s)
+        if cfg.records.csv
+        else None
     )
     fleet = open_fleet(ship, clock.speed_factor()) if ship.fleet is not None else None
     onboard = Onboard(ship, link, clock.fleet_time_s, recorder, fleet)
@@ -468,6 +525,7 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
     fault_late_s = cfg.failsafe.overrun_fault_s
     t_next = clock.now_s()
     stats = LoopStats()
+    last_prune_s = clock.now_s()
     code = 0
     try:
         while not stop.is_set():
@@ -492,11 +550,19 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
             onboard.step(now, on_time)
             stats.add(late, time.perf_counter() - t0, onboard.read_to_write_s)
             clock.tick_done(now)
+            # systemd: WATCHDOG=1 only from ticks that met their deadline (wall clock).
+            notifier.tick(
+                time.monotonic(), late < period, onboard.ready(now), onboard.status_line()
+            )
+            if now - last_prune_s >= _PRUNE_INTERVAL_S:
+                prune_runs(ship.records_dir, round(cfg.records.max_total_mb * 1e6), keep=run_dir)
+                last_prune_s = now
             t_next += period
     except Exception:
         log.exception("loop failed")
         code = 1
     finally:
+        notifier.stopping("stopping: neutral thrust, closing records")
         onboard.shutdown(clock.now_s(), "service stopping")
         link.close()
         if fleet is not None:
@@ -509,7 +575,18 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
             "stopped: overruns %d, link counters %s, estimator %s",
             onboard.overruns, dict(link.counters), onboard.estimator.counters(),
         )  # fmt: skip
+        logging.getLogger().removeHandler(log_handler)
+        log_handler.close()
     return code
+
+
+def _run_log(run_dir: Path) -> logging.Handler:
+    """The run's log beside its .tlog and CSV (the journal has it too, under systemd)."""
+    handler = logging.FileHandler(run_dir / "onboard.log", encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    return handler
 
 
 def open_fleet(ship: ResolvedShip, speed_factor: float) -> FleetAgent:

@@ -93,6 +93,7 @@ class Supervisor:
         self._clear_since_s: float | None = None
         self.transitions = 0
         self.waiting_for = "start-up"  # while STARTING: what the boat is waiting for
+        self.reason = "start-up"  # why the boat is in its current mode
 
     @property
     def engaged(self) -> bool:
@@ -104,6 +105,7 @@ class Supervisor:
             return None
         tr = Transition(t_s, self.mode, new, reason)
         self.mode = new
+        self.reason = reason
         self.transitions += 1
         return tr
 
@@ -116,6 +118,7 @@ class Supervisor:
             self._clear_since_s = None
             if self.mode is Mode.STARTING:
                 self.waiting_for = health.reason or cause.value  # not a failsafe: not yet up
+                self.reason = f"waiting for {self.waiting_for}"
                 return None
             return self._go(t_s, cause, health.reason or cause.value)
         if self.mode is Mode.ACTIVE:
