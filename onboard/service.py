@@ -463,6 +463,9 @@ class Onboard:
             self._announce(tr)
         for _ in range(3):  # a lost frame must not leave the last thrust applied for 3 s
             self.link.send_neutral()
+        if self.recorder is not None:
+            self._formation = None
+            self._record(now_s, None, 0.0, 0.0)  # the record ends with the neutral stop
 
 
 class LoopStats:

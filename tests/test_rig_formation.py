@@ -9,6 +9,7 @@ record (state.csv), since that is the behaviour under test.
 from __future__ import annotations
 
 import csv
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,7 @@ import pytest
 
 from hil.rig import run_variant
 from hil.scenario import resolve
+from onboard.records import read_rows
 
 ROOT = Path(__file__).resolve().parents[1]
 FORMATION = ROOT / "config" / "scenarios" / "paper-formation.yaml"
@@ -86,26 +88,44 @@ def test_rogue_samples_never_reach_the_law(rogue: tuple[Path, dict[str, Any]]) -
 def test_killed_boat_is_dropped_and_rejoins(faults: tuple[Path, dict[str, Any]]) -> None:
     out, doc = faults
     rows = _records(out, "usv4")
-    noticed = _first_time(rows, 200.0, lambda r: int(r["neighbours_live"]) < 2)
-    assert noticed is not None and noticed - 200.0 <= 2.5, noticed
+    noticed = _first_time(rows, 300.0, lambda r: int(r["neighbours_live"]) < 2)
+    assert noticed is not None and noticed - 300.0 <= 2.5, noticed
     # usv4 carries on with usv3 (one neighbour, not a fallback to u_d).
-    during = [r for r in rows if 203.0 <= float(r["t_s"]) <= 205.0]
+    during = [r for r in rows if 303.0 <= float(r["t_s"]) <= 305.0]
     assert during and all(int(r["neighbours_live"]) == 1 for r in during)
     rec = {(e["boat"], e["action"]): e for e in doc["formation"]["recovery"]}
     restart = rec[("usv5", "restart")]
     assert restart["recovered_after_s"] is not None and restart["recovered_after_s"] <= 120.0
 
 
+def test_killed_boats_records_before_the_kill_are_intact(
+    faults: tuple[Path, dict[str, Any]],
+) -> None:
+    """Issue #6: a SIGKILL loses at most the last second of the run's records."""
+    out, _ = faults
+    runs = sorted((out / "records").glob("usv5-*"), key=lambda p: p.stat().st_mtime)
+    assert len(runs) == 2  # the killed run and the restarted one
+    header, rows = read_rows(runs[0] / "state.csv")
+    times = [float(r[0]) for r in rows]
+    # At most one wall second lost: at the rig's 4x that is 4 simulated seconds.
+    assert times[0] < 5.0 and times[-1] >= 300.0 - 4.0 * 1.0, (times[0], times[-1])
+    assert all(b > a for a, b in itertools.pairwise(times))  # whole, in order
+    assert all(len(r) == len(header) for r in rows)
+    # The restarted run resumed the mission: engaged on its path again.
+    _, rows2 = read_rows(runs[1] / "state.csv")
+    assert any(r[2] == "active" for r in rows2)
+
+
 def test_silent_boat_splits_the_graph_and_rejoins(faults: tuple[Path, dict[str, Any]]) -> None:
     out, doc = faults
     for boat in ("usv2", "usv4"):
         rows = _records(out, boat)
-        gone = _first_time(rows, 335.0, lambda r: int(r["neighbours_live"]) < 2)
-        assert gone is not None and gone - 335.0 <= 2.5, (boat, gone)
+        gone = _first_time(rows, 430.0, lambda r: int(r["neighbours_live"]) < 2)
+        assert gone is not None and gone - 430.0 <= 2.5, (boat, gone)
     for boat in ("usv1", "usv2", "usv4", "usv5"):
         rows = _records(out, boat)
-        split = _first_time(rows, 335.0, lambda r: r["fleet_split"] == "1")
-        assert split is not None and split < 345.0, boat
+        split = _first_time(rows, 430.0, lambda r: r["fleet_split"] == "1")
+        assert split is not None and split < 440.0, boat
     rec = {(e["boat"], e["action"]): e for e in doc["formation"]["recovery"]}
     cont = rec[("usv3", "cont")]
     assert cont["recovered_after_s"] is not None and cont["recovered_after_s"] <= 120.0

@@ -76,14 +76,15 @@ variants:
   # samples on the fleet's keys for the whole run; the compensated thresholds must still hold.
   compensated-rogue:
     hil: {rogue_rate_hz: 50}
-  # Rig only: SIGKILL usv5 (usv4 carries on with usv3), restart it 5 s later as systemd would;
+  # Rig only: SIGKILL usv5 at 300 s (usv4 carries on with usv3), restart it 5 s later as
+  # systemd would (it resumes its mission: nearest point on its path, a fresh boot epoch);
   # later SIGSTOP usv3 for 10 s (a silent radio: the graph splits). Each time the formation must
   # be within 2 m again within 120 s.
   fault-kill-stop:
-    duration_s: 470
+    duration_s: 560
     hil:
       process_faults:
-        - {boat: usv5, at_s: 200, action: kill}
-        - {boat: usv5, at_s: 205, action: restart}
-        - {boat: usv3, at_s: 335, action: stop}
-        - {boat: usv3, at_s: 345, action: cont}
+        - {boat: usv5, at_s: 300, action: kill}
+        - {boat: usv5, at_s: 305, action: restart}
+        - {boat: usv3, at_s: 430, action: stop}
+        - {boat: usv3, at_s: 440, action: cont}
