@@ -84,3 +84,16 @@ def test_fleet_config_errors_name_file_key_and_reason(
     assert err.source.endswith("ship.yaml" if file == "ship" else "fleet.yaml"), str(err)
     assert err.key == key, str(err)
     assert reason in err.reason, str(err)
+
+
+def test_field_fleet_slots_follow_method_6_1() -> None:
+    """Field test: USV2 at -135 deg is port back, USV3 at +135 deg starboard back, 300 m."""
+    from onboard.config import FleetConfig
+    from onboard.schema import build, load_yaml_file
+
+    path = CONFIG / "fleets" / "paper-field.yaml"
+    fleet = build(FleetConfig, load_yaml_file(path), str(path))
+    usv2, usv3 = fleet.formation.slot("usv2"), fleet.formation.slot("usv3")
+    assert (usv2.along_m, usv2.lateral_m) == pytest.approx((-212.13, -212.13), abs=0.01)
+    assert (usv3.along_m, usv3.lateral_m) == pytest.approx((-212.13, 212.13), abs=0.01)
+    assert fleet.formation.listens_to()["usv1"] == {"usv2", "usv3"}

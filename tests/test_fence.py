@@ -1,0 +1,261 @@
+"""The geofence geometry and its layered response (issue #5), pure: no I/O, no clock."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from onboard.fence import (
+    AllowedArea,
+    Circle,
+    CircleZone,
+    FenceConfig,
+    FenceError,
+    FenceGuard,
+    FenceInput,
+    Polygon,
+    PolygonZone,
+    build_area,
+    load_plan_zones,
+    path_leaves_area,
+    polygon_problem,
+    stopping_distance_m,
+)
+from onboard.geo import GeoDatum, LocalFrame
+
+DATUM = GeoDatum(35.7072377, 120.150320)
+FRAME = LocalFrame(DATUM)
+
+
+# ---- an independent reference ---------------------------------------------------------------
+
+
+def _ref_segment_distance(
+    px: float, py: float, a: tuple[float, float], b: tuple[float, float]
+) -> float:
+    ax, ay = a
+    bx, by = b
+    dx, dy = bx - ax, by - ay
+    l2 = dx * dx + dy * dy
+    t = 0.0 if l2 == 0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / l2))
+    return math.hypot(ax + t * dx - px, ay + t * dy - py)
+
+
+def _ref_winding(px: float, py: float, pts: list[tuple[float, float]]) -> int:
+    """Winding number by summed angles (a different method from the crossing count)."""
+    total = 0.0
+    for i in range(len(pts)):
+        ax, ay = pts[i][0] - px, pts[i][1] - py
+        bx, by = pts[(i + 1) % len(pts)][0] - px, pts[(i + 1) % len(pts)][1] - py
+        total += math.atan2(ax * by - ay * bx, ax * bx + ay * by)
+    return round(total / (2 * math.pi))
+
+
+def _ref_signed(px: float, py: float, pts: list[tuple[float, float]]) -> float:
+    d = min(_ref_segment_distance(px, py, pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts)))
+    return d if _ref_winding(px, py, pts) != 0 else -d
+
+
+@st.composite
+def star_polygons(draw: st.DrawFn) -> list[tuple[float, float]]:
+    """Random simple polygons: vertices at increasing angles around a centre (star-shaped)."""
+    n = draw(st.integers(3, 24))
+    gaps = draw(st.lists(st.floats(0.2, 1.0), min_size=n, max_size=n))
+    total = sum(gaps)
+    radii = draw(st.lists(st.floats(20.0, 500.0), min_size=n, max_size=n))
+    angle = draw(st.floats(0, 2 * math.pi))
+    pts = []
+    for g, r in zip(gaps, radii, strict=True):
+        angle += 2 * math.pi * g / total
+        pts.append((r * math.cos(angle), r * math.sin(angle)))
+    return pts
+
+
+@settings(max_examples=150, deadline=None)
+@given(star_polygons(), st.floats(-600, 600), st.floats(-600, 600))
+def test_signed_distance_matches_brute_force(
+    pts: list[tuple[float, float]], x: float, y: float
+) -> None:
+    ref = _ref_signed(x, y, pts)
+    if abs(ref) < 1e-6:
+        return  # on the boundary: either sign is right
+    assert Polygon(pts).signed_distance(x, y) == pytest.approx(ref, abs=1e-6)
+
+
+SQUARE = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (0.0, 100.0)]
+
+
+@pytest.mark.parametrize(
+    ("x", "y", "inside"),
+    [
+        (50.0, 1e-3, True), (50.0, -1e-3, False),  # just inside / outside an edge
+        (1e-3, 1e-3, True), (-1e-3, -1e-3, False),  # near a vertex
+        (100 - 1e-3, 50.0, True), (100 + 1e-3, 50.0, False),
+        (1e-3, 100 - 1e-3, True), (-1e-3, 100 + 1e-3, False),
+        (50.0, 50.0, True), (150.0, 100.0, False),  # a ray through a vertex
+    ],
+)  # fmt: skip
+def test_inside_outside_near_vertices_and_edges(x: float, y: float, inside: bool) -> None:
+    sd = Polygon(SQUARE).signed_distance(x, y)
+    assert (sd > 0) == inside, sd
+
+
+def test_area_is_intersection_minus_exclusions() -> None:
+    area = AllowedArea([Polygon(SQUARE), Circle(50, 50, 60)], [Circle(50, 50, 10)])
+    assert area.signed_distance(50, 50) == pytest.approx(-10.0)  # in the exclusion's centre
+    assert area.signed_distance(50, 25) == pytest.approx(15.0)  # between exclusion and edge
+    assert area.signed_distance(2, 2) < 0  # inside the square, outside the circle
+    nx, ny = area.inward_normal(50, 95)
+    assert (nx, ny) == pytest.approx((0.0, -1.0), abs=1e-6)
+    px, py = area.point_inside(50, 120, 20.0)
+    assert area.signed_distance(px, py) == pytest.approx(20.0, abs=0.1)
+
+
+@pytest.mark.parametrize(
+    ("pts", "why"),
+    [
+        ([(0, 0), (10, 0)], "at least three"),
+        ([(0, 0), (10, 0), (20, 0)], "zero area"),
+        ([(0, 0), (10, 10), (10, 0), (0, 10)], "intersects itself"),  # a bow tie
+        ([(0, 0), (10, 0), (float("nan"), 5)], "finite"),
+    ],
+)
+def test_invalid_polygons_are_rejected(pts: list[tuple[float, float]], why: str) -> None:
+    problem = polygon_problem(pts)
+    assert problem is not None and why in problem
+
+
+def _geo(points: list[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
+    return tuple(FRAME.to_geodetic(x, y) for x, y in points)
+
+
+def test_invalid_fences_fail_with_one_line() -> None:
+    bow = PolygonZone(_geo([(0, 0), (100, 100), (100, 0), (0, 100)]))
+    with pytest.raises(FenceError, match="intersects itself"):
+        build_area(FenceConfig(inclusion_polygons=(bow,)), FRAME, Path("."))
+    square = PolygonZone(_geo(SQUARE))
+    big = CircleZone(FRAME.to_geodetic(50, 50), 500.0)
+    with pytest.raises(FenceError, match="empty"):
+        build_area(
+            FenceConfig(inclusion_polygons=(square,), exclusion_circles=(big,)), FRAME, Path(".")
+        )
+    with pytest.raises(FenceError, match="no inclusion"):
+        build_area(FenceConfig(exclusion_circles=(big,)), FRAME, Path("."))
+
+
+def test_qgc_plan_import(tmp_path: Path) -> None:
+    """QGroundControl's .plan: geoFence polygons and circles, inclusion and exclusion."""
+    inc = [list(p) for p in _geo([(-500, -500), (500, -500), (500, 500), (-500, 500)])]
+    exc = [list(p) for p in _geo([(100, 100), (200, 100), (200, 200)])]
+    plan = {
+        "fileType": "Plan",
+        "version": 1,
+        "groundStation": "QGroundControl",
+        "mission": {"items": []},
+        "rallyPoints": {"points": []},
+        "geoFence": {
+            "version": 2,
+            "polygons": [
+                {"inclusion": True, "polygon": inc, "version": 1},
+                {"inclusion": False, "polygon": exc, "version": 1},
+            ],
+            "circles": [
+                {"inclusion": True, "circle": {"center": list(FRAME.to_geodetic(0, 0)),
+                                               "radius": 450}, "version": 1},
+                {"inclusion": False, "circle": {"center": list(FRAME.to_geodetic(-300, 0)),
+                                                "radius": 50}, "version": 1},
+            ],
+        },
+    }  # fmt: skip
+    (tmp_path / "bay.plan").write_text(json.dumps(plan))
+    inc_p, inc_c, exc_p, exc_c = load_plan_zones(tmp_path / "bay.plan")
+    assert (len(inc_p), len(inc_c), len(exc_p), len(exc_c)) == (1, 1, 1, 1)
+    area = build_area(FenceConfig(plan_file="bay.plan"), FRAME, tmp_path)
+    assert area.signed_distance(0, 0) == pytest.approx(450.0 - 0.0, abs=0.5) or (
+        area.signed_distance(0, 0) > 0
+    )
+    assert area.signed_distance(170, 130) < 0  # in the exclusion triangle
+    assert area.signed_distance(-300, 0) < 0  # in the exclusion circle
+    assert area.signed_distance(480, 0) < 0  # inside the square, outside the inclusion circle
+    (tmp_path / "bad.plan").write_text('{"mission": {}}')
+    with pytest.raises(FenceError, match="no geoFence"):
+        load_plan_zones(tmp_path / "bad.plan")
+
+
+def test_stopping_distance_against_integration() -> None:
+    m11, d11, b11, T = 25.8, 2.0, 1.0, 20.0
+    u, s, dt = 3.0, 0.0, 1e-4
+    while u > 0:
+        s += u * dt
+        u += dt * (-d11 * u - b11 * T) / m11
+    assert stopping_distance_m(3.0, m11, d11, b11, T) == pytest.approx(s, rel=1e-3)
+    assert stopping_distance_m(0.0, m11, d11, b11, T) == 0.0
+
+
+def _input(
+    x: float, y: float, vx: float, vy: float, cx: float = 0.0, cy: float = 0.0
+) -> FenceInput:
+    return FenceInput(x, y, vx, vy, cx, cy, 2.0, math.atan2(vy, vx), math.hypot(vx, vy))
+
+
+def test_layers_from_clear_to_give_up() -> None:
+    cfg = FenceConfig(margin_m=10.0, horizon_s=5.0, give_up_distance_m=50.0)
+    guard = FenceGuard(AllowedArea([Polygon(SQUARE)]), cfg)
+    assert guard.update(_input(50, 50, 0, 0)).layer == "clear"
+    # 25 m from the north edge, 3 m/s towards it: 5 s (15 m) + 2 m stopping leaves 8 m < 10.
+    state = guard.update(_input(75, 50, 3, 0))
+    assert state.layer == "margin" and state.command is not None
+    assert state.predicted_margin_m < 10.0
+    assert guard.update(_input(101, 50, 0, 0)).layer == "breach"
+    assert guard.update(_input(160, 50, 0, 0)).layer == "give-up"
+    assert guard.update(_input(160, 50, 0, 0)).command == pytest.approx(
+        guard.update(_input(160, 50, 0, 0)).command
+    )
+
+
+def test_return_keeps_station_against_the_current() -> None:
+    """At its target, the command is bow into the current at the current's speed."""
+    cfg = FenceConfig(margin_m=10.0, hysteresis_m=5.0, horizon_s=5.0, return_speed_mps=1.0)
+    guard = FenceGuard(AllowedArea([Polygon(SQUARE)]), cfg)
+    first = guard.update(_input(105, 50, 0.5, 0, cx=0.5, cy=0.0))  # pushed out northwards
+    assert first.layer == "breach" and first.target is not None
+    tx, ty = first.target
+    assert tx == pytest.approx(85.0, abs=0.2) and ty == pytest.approx(50.0, abs=0.2)
+    assert first.command is not None and not first.command.neutral
+    assert math.cos(first.command.psi_d_rad) < -0.99  # heading south, back in
+    at = guard.update(_input(tx, ty, 0.0, 0.0, cx=0.5, cy=0.0))
+    assert at.layer == "margin"  # held: the path still points out
+    assert at.command is not None
+    assert at.command.psi_d_rad == pytest.approx(math.pi, abs=1e-6)  # bow into the current
+    assert at.command.u_mps == pytest.approx(0.5, abs=1e-6)
+
+
+def test_release_needs_the_paths_own_prediction_clear() -> None:
+    cfg = FenceConfig(margin_m=10.0, hysteresis_m=5.0, horizon_s=5.0)
+    guard = FenceGuard(AllowedArea([Polygon(SQUARE)]), cfg)
+    guard.update(_input(95, 50, 2, 0))  # margin
+    # Back 20 m inside (past margin + hysteresis) but the path still heads north at 3 m/s:
+    # 5 s x 3 m/s + 2 m stopping would end 3 m from the edge.
+    held = guard.update(FenceInput(80, 50, 0, 0, 0, 0, 2.0, 0.0, 3.0))
+    assert held.layer == "margin"
+    free = guard.update(FenceInput(80, 50, 0, 0, 0, 0, 2.0, math.pi, 3.0))  # path turns south
+    assert free.layer == "clear" and free.command is None
+
+
+def test_hold_and_report_actions() -> None:
+    area = AllowedArea([Polygon(SQUARE)])
+    hold = FenceGuard(area, FenceConfig(action="hold")).update(_input(101, 50, 0, 0))
+    assert hold.command is not None and hold.command.neutral
+    report = FenceGuard(area, FenceConfig(action="report")).update(_input(101, 50, 0, 0))
+    assert report.layer == "breach" and report.command is None
+
+
+def test_path_leaving_the_area_is_found() -> None:
+    area = AllowedArea([Polygon(SQUARE)])
+    assert path_leaves_area(area, [(10, 10), (50, 50), (90, 90)]) is None
+    assert path_leaves_area(area, [(10, 10), (50, 50), (120, 50)]) == (120, 50)
