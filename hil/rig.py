@@ -33,6 +33,7 @@ import yaml
 from hil.metrics import BoatTrace, compute_metrics, formation_metrics
 from hil.scenario import ResolvedScenario, resolve
 from hil.serve import with_speed
+from hil.sim import fence_area_of, fence_metrics
 from onboard.clock import SharedClock, ack_path_for
 from onboard.formation import along_track
 from onboard.path import OffsetPath, build_path, errors, project
@@ -196,6 +197,11 @@ def ship_file_for(
         },
         "records": {"dir": str(records_dir)},
     }
+    if cfg.fence.enabled:
+        fence = dict(r.raw["fence"])
+        if fence.get("plan_file"):
+            fence["plan_file"] = str((r.source.parent / fence["plan_file"]).resolve())
+        ship["fence"] = fence
     for key, value in (r.raw.get("onboard") or {}).items():
         if key == "fleet":
             continue  # merged into the fleet section by the caller
@@ -406,6 +412,10 @@ def run_variant(
             # restarts (a restarted process starts its counters from zero).
             for name in ("peer_rej", "fallbacks"):
                 per_boat[b][name] = _cumulative(truth.get(name, np.zeros(1)))
+    area = fence_area_of(r)
+    if area is not None:
+        for b, tr in traces.items():
+            per_boat[b].update(fence_metrics(area, tr.x_m, tr.y_m))
     formation: dict[str, Any] | None = None
     if cfg.formation is not None:
         n = min(len(tr.t_s) for tr in traces.values())

@@ -15,6 +15,7 @@ from typing import Any
 from hil.hilspec import HilSpec
 from hil.plant import CurrentConfig, PlantParams
 from onboard.autopilot import AutopilotConfig
+from onboard.fence import FenceConfig
 from onboard.formation import FormationSpec
 from onboard.path import PathSpec
 from onboard.schema import ConfigError, build, deep_merge, load_yaml_file, num
@@ -72,6 +73,8 @@ class ScenarioConfig:
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     # The fleet's slots, graph and speed-law gains (METHOD 6); None: every boat on the path itself.
     formation: FormationSpec | None = None
+    # The geofence every boat enforces (zones in lat/lon about hil.datum's frame; METHOD-free).
+    fence: FenceConfig = field(default_factory=FenceConfig)
     hil: HilSpec = field(default_factory=HilSpec)  # `usv-hil serve` only; `sim` ignores it
     # Extra ship-file keys for each boat's `usv-onboard` in the rig (estimator, failsafe, loop);
     # validated when the rig writes and loads the ship files, before anything starts.

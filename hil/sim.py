@@ -21,6 +21,13 @@ from hil.plant import Plant, PlantState
 from hil.scenario import ResolvedScenario, resolve
 from onboard.autopilot import Autopilot
 from onboard.estimate import nav_from_body_state
+from onboard.fence import (
+    AllowedArea,
+    FenceGuard,
+    FenceInput,
+    build_area,
+    stopping_distance_m,
+)
 from onboard.formation import (
     AlongTrack,
     FormationMember,
@@ -43,9 +50,29 @@ class RunResult:
     wall_time_s: float
     traces: dict[str, BoatTrace]
     extras: dict[str, dict[str, np.ndarray]]  # per boat: beta_hat, lookahead, u_ref, ...
+    fence_events: list[dict[str, object]]  # layer changes: {t_s, boat, layer}
 
 
 _EXTRA_KEYS = ("beta_hat", "lookahead_m", "u_ref_mps", "psi_r_rad", "v_b_mps", "w", "s_m", "xi_m")
+
+
+def fence_area_of(resolved: ResolvedScenario) -> AllowedArea | None:
+    """The scenario's fence in its local frame (hil.datum), or None without one."""
+    cfg = resolved.config
+    if not cfg.fence.enabled:
+        return None
+    from onboard.geo import LocalFrame
+
+    return build_area(cfg.fence, LocalFrame(cfg.hil.datum), resolved.source.parent)
+
+
+def fence_metrics(area: AllowedArea, x_m: np.ndarray, y_m: np.ndarray) -> dict[str, float]:
+    """fence_min_margin_m: the smallest true distance inside the boundary over the run
+    (negative: it was outside); fence_breaches: how many times it went outside."""
+    sd = np.array([area.signed_distance(float(a), float(b)) for a, b in zip(x_m, y_m, strict=True)])
+    outside = sd < 0.0
+    entries = int(np.count_nonzero(outside[1:] & ~outside[:-1]) + int(outside[0]))
+    return {"fence_min_margin_m": float(np.min(sd)), "fence_breaches": float(entries)}
 
 
 def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResult:
@@ -65,6 +92,11 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
             members[b] = FormationMember.from_spec(cfg.formation, b)
             if slots[b].lateral_m != 0.0:
                 own_paths[b] = OffsetPath(reference, slots[b].lateral_m)
+    area = fence_area_of(resolved)
+    guards = {b: FenceGuard(area, cfg.fence) for b in cfg.boats} if area is not None else {}
+    lim = cfg.autopilot.control.limits
+    reverse_n = lim.max_reverse_surge_force_n or lim.max_surge_force_n or 1.0
+    p = resolved.vessel
     n_sub = round(cfg.plant_rate_hz / cfg.control_rate_hz)
     dt_plant = 1.0 / cfg.plant_rate_hz
     dt_ctrl = 1.0 / cfg.control_rate_hz
@@ -75,6 +107,8 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
     pilots = {}
     w_true: dict[str, float] = {}
     w_ref: dict[str, float] = {}
+    layers: dict[str, str] = {}
+    fence_events: list[dict[str, object]] = []
     cols: dict[str, dict[str, list[float]]] = {}
     for b in boats:
         ini = cfg.boats[b].initial
@@ -111,7 +145,22 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
             if b in members:
                 fo = members[b].speed_command(t, progress_of[b], shared, u_mission)
                 u_mission, xi = fo.u_own_mps, fo.xi_m
-            out = pilots[b].tick(nav, t, u_mission)
+            fence_cmd = None
+            if b in guards:
+                stop = stopping_distance_m(
+                    max(nav.u_mps, 0.0), p.mass.m11, p.damping.d11, p.input.b11, reverse_n
+                )
+                frame = pilots[b].path.frame(pilots[b].w)
+                fi = FenceInput(
+                    nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, Vx, Vy, stop,
+                    frame.gamma_p_rad, u_mission,
+                )  # fmt: skip
+                fs = guards[b].update(fi)
+                fence_cmd = fs.command
+                if fs.layer != layers.get(b, "clear"):
+                    fence_events.append({"t_s": t, "boat": b, "layer": fs.layer})
+                layers[b] = fs.layer
+            out = pilots[b].tick(nav, t, u_mission, fence_cmd)
             commands[b] = (out.surge_force_n, out.yaw_moment_nm)
             # Truth: the controller's pivot point projected orthogonally onto its own path.
             path = own_paths[b]
@@ -130,7 +179,7 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
                 ("xi_m", xi),
             ):  # fmt: skip
                 c[key].append(value)
-            if out.path_complete and cfg.stop_at_path_end:
+            if out.path_complete and cfg.stop_at_path_end and layers.get(b, "clear") == "clear":
                 done[b] = True
         if all(done.values()):
             break
@@ -155,7 +204,7 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
             **{key: np.asarray(c[key]) for key in _TRACE_KEYS}, path_x_m=px, path_y_m=py
         )
         extras[b] = {key: np.asarray(c[key]) for key in _EXTRA_KEYS}
-    return RunResult(resolved.variant, t, wall, traces, extras)
+    return RunResult(resolved.variant, t, wall, traces, extras, fence_events)
 
 
 _TRACE_KEYS = (
@@ -176,6 +225,13 @@ def metrics_for(resolved: ResolvedScenario, result: RunResult) -> dict[str, obje
             for b, tr in result.traces.items()
         },
     }
+    area = fence_area_of(resolved)
+    if area is not None:
+        boats_doc = doc["boats"]
+        assert isinstance(boats_doc, dict)
+        for b, tr in result.traces.items():
+            boats_doc[b].update(fence_metrics(area, tr.x_m, tr.y_m))
+        doc["fence_events"] = result.fence_events
     if cfg.formation is not None:
         boats = list(result.traces)
         n = min(len(result.traces[b].t_s) for b in boats)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from onboard import control as ctl
 from onboard.control import ControlConfig, HeadingReference, TorqueBudget
 from onboard.estimate import NavState
+from onboard.fence import FenceCommand
 from onboard.guidance import GuidanceConfig, guide, wrap
 from onboard.path import Path
 from onboard.vessel import VesselModel
@@ -133,7 +134,16 @@ class Autopilot:
         self.T_u_hat += alpha * (self._T_u_sent - self.T_u_hat)
         self.T_r_hat += alpha * (self._T_r_sent - self.T_r_hat)
 
-    def tick(self, nav: NavState, t_s: float, u_mission_mps: float) -> TickOutput:
+    def tick(
+        self,
+        nav: NavState,
+        t_s: float,
+        u_mission_mps: float,
+        fence: FenceCommand | None = None,
+    ) -> TickOutput:
+        """One control tick. `fence`, when given, has priority over the path (and the formation):
+        its heading and speed replace guidance's, the drift estimate is frozen (the boat is not
+        on its path), and a neutral fence command stops the thrusters."""
         if not self._started:
             self.reset(nav)
         dt = t_s - self._t_last_s if not self._first_tick else 0.0
@@ -151,32 +161,34 @@ class Autopilot:
             self._torque_saturated, self.v_b_ff,
         )  # fmt: skip
         self._v_b_ff_dot = g.v_b_ff_dot_mps2
+        psi_d, psi_d_dot, beta_hat_dot = g.psi_d_rad, g.psi_d_dot_rad_s, g.beta_hat_dot
+        if fence is not None:
+            psi_d, psi_d_dot, beta_hat_dot = fence.psi_d_rad, 0.0, 0.0
+            u_mission_mps = fence.u_mps
 
         # Heading reference (METHOD 7 step 4).
         ref_cfg = ccfg.reference_model
         if self._first_tick:
-            self.psi_d_dot_filtered = g.psi_d_dot_rad_s
+            self.psi_d_dot_filtered = psi_d_dot
             if not ref_cfg.enabled:
-                self.psi_r, self.r_r = g.psi_d_rad, g.psi_d_dot_rad_s
+                self.psi_r, self.r_r = psi_d, psi_d_dot
         # Dirty derivative of psi_d_dot -> psi_d_ddot (METHOD 4.5).
-        self._dd_dot = (g.psi_d_dot_rad_s - self.psi_d_dot_filtered) / ccfg.tau_d_s
+        self._dd_dot = (psi_d_dot - self.psi_d_dot_filtered) / ccfg.tau_d_s
         r_limit = r_max if r_max is not None else ref_cfg.r_cap
         if ref_cfg.enabled:
             self._r_r_dot = ctl.reference_model_rates(
-                ref_cfg, g.psi_d_rad, g.psi_d_dot_rad_s, self.psi_r, self.r_r, r_limit
+                ref_cfg, psi_d, psi_d_dot, self.psi_r, self.r_r, r_limit
             )
             ref = HeadingReference(self.psi_r, self.r_r, self._r_r_dot)
         else:
-            self.psi_r, self.r_r = g.psi_d_rad, g.psi_d_dot_rad_s
+            self.psi_r, self.r_r = psi_d, psi_d_dot
             self._r_r_dot = 0.0
-            ref = HeadingReference(g.psi_d_rad, g.psi_d_dot_rad_s, self._dd_dot)
+            ref = HeadingReference(psi_d, psi_d_dot, self._dd_dot)
 
         # Speed reference (METHOD 7 step 5): envelope, then the rate limiter.
         u_cmd = u_mission_mps
         if ccfg.speed_envelope and self._T_r_max is not None:
-            u_cmd = ctl.speed_envelope(
-                self.budget, u_cmd, wrap(g.psi_d_rad - psi), r, ref.r_r_rad_s
-            )
+            u_cmd = ctl.speed_envelope(self.budget, u_cmd, wrap(psi_d - psi), r, ref.r_r_rad_s)
         self._u_ref_dot = ctl.speed_reference_rate(ccfg, u_cmd, self.u_ref)
 
         # Control laws (METHOD 7 step 6) and saturation (step 7).
@@ -187,8 +199,9 @@ class Autopilot:
             )
         else:
             T_r = ctl.heading_moment(vessel, ccfg, u, v_b, r, psi, ref)
-        path_complete = self.w >= self.path.w_end
-        if path_complete or not (math.isfinite(T_u) and math.isfinite(T_r)):
+        path_complete = self.w >= self.path.w_end and fence is None
+        neutral = fence is not None and fence.neutral
+        if path_complete or neutral or not (math.isfinite(T_u) and math.isfinite(T_r)):
             # End of path (METHOD 3.2): stop. Non-finite output never reaches the actuators.
             T_u, T_r = 0.0, 0.0
         T_u, surge_sat = ctl.saturate(T_u, self._T_u_min, self._T_u_max)
@@ -197,7 +210,7 @@ class Autopilot:
         self._torque_saturated = torque_sat
         self._T_u_sent, self._T_r_sent = T_u, T_r
         self._w_dot = g.w_dot
-        self._beta_hat_dot = g.beta_hat_dot
+        self._beta_hat_dot = beta_hat_dot
         self._first_tick = False
         return TickOutput(
             surge_force_n=T_u,
@@ -208,7 +221,7 @@ class Autopilot:
             w=self.w,
             x_e_m=g.x_e_m,
             y_e_m=g.y_e_m,
-            psi_d_rad=g.psi_d_rad,
+            psi_d_rad=psi_d,
             psi_r_rad=ref.psi_r_rad,
             r_r_rad_s=ref.r_r_rad_s,
             beta_hat=self.beta_hat,

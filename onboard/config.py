@@ -17,10 +17,11 @@ from typing import Literal
 from onboard.autopilot import AutopilotConfig
 from onboard.control import LimitsConfig
 from onboard.estimator import EstimatorConfig
+from onboard.fence import AllowedArea, FenceConfig, FenceError, build_area, path_leaves_area
 from onboard.formation import FormationSpec, Slot, check_offsets_feasible
 from onboard.geo import GeoDatum, LocalFrame
 from onboard.mavlink_link import LinkConfig
-from onboard.path import PathSpec, build_path
+from onboard.path import OffsetPath, PathSpec, build_path
 from onboard.peers import ZenohConfig
 from onboard.schema import ConfigError, build, integer, load_yaml_file, num
 from onboard.supervisor import FailsafeConfig
@@ -101,6 +102,7 @@ class FleetConfig:
     path: PathConfig
     mission: MissionConfig
     formation: FormationSpec
+    fence: FenceConfig = field(default_factory=FenceConfig)  # every boat's, unless its own
 
     def __post_init__(self) -> None:
         _check_name("fleet_id", self.fleet_id)
@@ -131,6 +133,7 @@ class ShipConfig:
     path: PathConfig | None = None
     mission: MissionConfig | None = None
     fleet: FleetRef | None = None
+    fence: FenceConfig = field(default_factory=FenceConfig)  # this boat's; else the fleet's
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
@@ -177,6 +180,9 @@ class ResolvedShip:
     datum: GeoDatum
     mission: MissionConfig
     fleet: ResolvedFleet | None = None
+    fence: FenceConfig = field(default_factory=FenceConfig)
+    fence_area: AllowedArea | None = None  # None: no fence configured
+    warnings: tuple[str, ...] = ()  # start-up checks that passed with a warning
 
     @property
     def lateral_offset_m(self) -> float:
@@ -242,9 +248,37 @@ def load_ship(path: str | Path) -> ResolvedShip:
         fleet = _resolve_fleet(fleet_cfg, cfg, path_source, spec)
     records_dir = (file.parent / cfg.records.dir).resolve()
     autopilot = with_thruster_limits(cfg.autopilot, cfg.thrusters)
+    fence, fence_source = cfg.fence, source
+    if not fence.enabled and fleet_cfg is not None:
+        fence, fence_source = fleet_cfg.fence, path_source
+    area, warnings = _resolve_fence(fence, fence_source, frame, spec, fleet)
     return ResolvedShip(
-        file, cfg, vessel, frame, spec, autopilot, records_dir, datum, mission, fleet
-    )
+        file, cfg, vessel, frame, spec, autopilot, records_dir, datum, mission, fleet,
+        fence, area, warnings,
+    )  # fmt: skip
+
+
+def _resolve_fence(
+    fence: FenceConfig, source: str, frame: LocalFrame, spec: PathSpec, fleet: ResolvedFleet | None
+) -> tuple[AllowedArea | None, tuple[str, ...]]:
+    """The allowed area, and the check that this boat's own path stays inside it."""
+    if not fence.enabled:
+        return None, ()
+    try:
+        area = build_area(fence, frame, Path(source).parent)
+    except FenceError as exc:
+        raise ConfigError(source, "fence", str(exc)) from exc
+    reference = build_path(spec)
+    own = reference if fleet is None else OffsetPath(reference, fleet.slot.lateral_m)
+    xs, ys = own.sample(2000)
+    outside = path_leaves_area(area, list(zip(xs.tolist(), ys.tolist(), strict=True)))
+    if outside is None:
+        return area, ()
+    lat, lon = frame.to_geodetic(*outside)
+    why = f"the boat's path leaves the fence at {lat:.6f} N {lon:.6f} E"
+    if fence.path_outside == "refuse":
+        raise ConfigError(source, "fence", why + " (set fence.path_outside: warn to allow)")
+    return area, (why,)
 
 
 def _resolve_fleet(

@@ -27,6 +27,7 @@ from onboard.autopilot import Autopilot, TickOutput
 from onboard.clock import Clock
 from onboard.config import ResolvedShip
 from onboard.estimator import GnssFix, GyroSample, HeadingSample, StateEstimator
+from onboard.fence import LAYER_RANK, FenceGuard, FenceInput, FenceState, stopping_distance_m
 from onboard.fleet import Coordinator, CoordinatorOutput, FleetAgent
 from onboard.mavlink_link import (
     ROVER_MODE_HOLD,
@@ -50,6 +51,7 @@ from onboard.vessel import VesselModel
 log = logging.getLogger("usv.onboard")
 
 # MAV_SEVERITY values (MAVLink common.xml).
+SEVERITY_EMERGENCY = 0
 SEVERITY_WARNING = 4
 SEVERITY_NOTICE = 5
 SEVERITY_INFO = 6
@@ -72,6 +74,7 @@ RECORD_COLUMNS = (
     "psi_d_rad", "psi_r_rad", "beta_hat", "lookahead_m", "u_ref_mps", "surge_force_n",
     "yaw_moment_nm", "throttle", "steering", "fix_age_s", "overruns",
     "s_m", "u_c_mps", "coordination_error_m", "neighbours_live", "fleet_split",
+    "fence_layer", "fence_margin_m",
 )  # fmt: skip
 
 
@@ -127,6 +130,11 @@ class Onboard:
             OffsetPath(reference, ship.lateral_offset_m) if ship.lateral_offset_m else reference
         )
         self.autopilot = Autopilot(self.vessel, own_path, ship.autopilot)
+        self.fence = (
+            FenceGuard(ship.fence_area, ship.fence) if ship.fence_area is not None else None
+        )
+        self._fence_state: FenceState | None = None
+        self._last_alarm_s = -math.inf
         self._formation: CoordinatorOutput | None = None
         self._last_out: TickOutput | None = None
         self._last_rejection_log_s = -math.inf
@@ -247,7 +255,16 @@ class Onboard:
             reasons.append(why)
         if not on_time:
             reasons.append("loop stalled past overrun_fault_s")
-        return Health(link_ok, gnss_ok, estimator_ok, on_time, reasons[0] if reasons else "")
+        blocker = ""
+        fs_state = self._fence_state
+        if self.fence is not None and (fs_state is None or fs_state.margin_m < 0.0):
+            blocker = (
+                "no position yet to check the fence"
+                if fs_state is None
+                else f"{-fs_state.margin_m:.0f} m outside the fence"
+            )
+        reason = reasons[0] if reasons else ""
+        return Health(link_ok, gnss_ok, estimator_ok, on_time, reason, blocker)
 
     def _fc_mode_problem(self, now_s: float) -> str | None:
         """None when the FC is in MANUAL (our overrides drive it), else why not, after asking
@@ -281,6 +298,8 @@ class Onboard:
 
     def step(self, now_s: float, on_time: bool = True) -> None:
         self._ingest(now_s)
+        if self.fence is not None:
+            self._update_fence(now_s)
         health = self._health(now_s, on_time)
         transition = self.supervisor.update(now_s, health)
         if self.supervisor.mode is Mode.STARTING and now_s - self._last_wait_log_s >= 5.0:
@@ -307,7 +326,8 @@ class Onboard:
                 self._formation = self.fleet.coordinator.update(t_fleet_s, nav, u_mission)
                 u_mission = self._formation.formation.u_own_mps
                 self._announce_fleet(now_s)
-            out = self.autopilot.tick(nav, now_s, u_mission)
+            fence_cmd = self._fence_state.command if self._fence_state is not None else None
+            out = self.autopilot.tick(nav, now_s, u_mission, fence_cmd)
             if out.path_complete:
                 done = self.supervisor.complete(now_s)
                 if done is not None:
@@ -324,6 +344,38 @@ class Onboard:
         if self.recorder is not None:
             self._record(now_s, out, throttle, steering)
 
+    def _update_fence(self, now_s: float) -> None:
+        """The fence's layer from the estimated state; announced on entry and exit."""
+        assert self.fence is not None
+        nav = self.estimator.nav()
+        if nav is None:
+            return
+        p = self.ship.vessel
+        reverse_n = self.ship.autopilot.control.limits.max_reverse_surge_force_n or 1.0
+        stop_m = stopping_distance_m(
+            max(nav.u_mps, 0.0), p.mass.m11, p.damping.d11, p.input.b11, reverse_n
+        )
+        frame = self.autopilot.path.frame(self.autopilot.w)
+        f = FenceInput(
+            nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, nav.current_x_mps, nav.current_y_mps,
+            stop_m, frame.gamma_p_rad, self.ship.mission.speed_mps,
+        )  # fmt: skip
+        old = self._fence_state.layer if self._fence_state is not None else "clear"
+        state = self._fence_state = self.fence.update(f)
+        if state.layer != old and self.supervisor.mode is not Mode.STARTING:
+            worse = LAYER_RANK[state.layer] > LAYER_RANK[old]
+            text = f"fence: {state.layer} (margin {state.margin_m:+.0f} m)"
+            if state.layer == "clear":
+                text = f"fence: clear, leaving {old}"
+            log.log(logging.WARNING if worse else logging.INFO, "%s", text)
+            self.link.send_statustext(SEVERITY_WARNING if worse else SEVERITY_NOTICE, f"USV {text}")
+        if state.layer == "give-up" and now_s - self._last_alarm_s >= 10.0:
+            # Loud: repeated, at the highest severity, until someone comes.
+            self._last_alarm_s = now_s
+            why = f"USV FENCE GIVE-UP {-state.margin_m:.0f} m OUT: NEUTRAL"
+            log.critical("%s", why)
+            self.link.send_statustext(SEVERITY_EMERGENCY, why)
+
     def _status_flags(self) -> StatusFlags:
         mode = self.supervisor.mode
         flags = StatusFlags(0)
@@ -335,6 +387,8 @@ class Onboard:
             flags |= StatusFlags.FAILSAFE  # starting, a failsafe, stopping: not in formation
         if self._formation is not None and self._formation.formation.fallback:
             flags |= StatusFlags.FALLBACK
+        if self._fence_state is not None and self._fence_state.command is not None:
+            flags |= StatusFlags.FENCE_HOLD
         return flags
 
     def _announce_fleet(self, now_s: float) -> None:
@@ -430,11 +484,13 @@ class Onboard:
              len(fo.neighbours_live), int(fo.split))
             if fo is not None else ("nan", "nan", "nan", 0, 0)
         )  # fmt: skip
+        fs = self._fence_state
+        fence = (fs.layer, f"{fs.margin_m:.2f}") if fs is not None else ("none", "nan")
         assert self.recorder is not None
         self.recorder.row(
             [f"{now_s:.3f}", f"{self.fleet_time_s():.3f}", self.supervisor.mode.value,
              *(f"{v:.6g}" for v in n), *(f"{v:.6g}" for v in o),
-             f"{throttle:.4f}", f"{steering:.4f}", f"{fix_age:.3f}", self.overruns, *f]
+             f"{throttle:.4f}", f"{steering:.4f}", f"{fix_age:.3f}", self.overruns, *f, *fence]
         )  # fmt: skip
 
     def ready(self, now_s: float) -> bool:
@@ -453,7 +509,11 @@ class Onboard:
             co = self.fleet.coordinator
             n = len(co.member.neighbours)
             parts.append(f"neighbours {len(co.live)}/{n}" + (" SPLIT" if co.split else ""))
-        parts.append("fence off")  # the geofence layer arrives with issue #5
+        fs = self._fence_state
+        if self.fence is None:
+            parts.append("fence none")
+        elif fs is not None:
+            parts.append(f"fence {fs.layer} {fs.margin_m:+.0f} m")
         return " | ".join(parts)
 
     def shutdown(self, now_s: float, reason: str) -> None:

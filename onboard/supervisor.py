@@ -60,6 +60,9 @@ class Health:
     estimator_ok: bool
     loop_on_time: bool
     reason: str = ""  # detail for the failing cause, e.g. "fix type 1 < 3"
+    # A start-up check that holds the boat in STARTING (e.g. outside its fence); once running,
+    # the fence's own layers handle a breach, so this never causes a failsafe.
+    start_blocker: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,6 +125,10 @@ class Supervisor:
                 return None
             return self._go(t_s, cause, health.reason or cause.value)
         if self.mode is Mode.ACTIVE:
+            return None
+        if self.mode is Mode.STARTING and health.start_blocker:
+            self.waiting_for = health.start_blocker
+            self.reason = f"refusing to start: {health.start_blocker}"
             return None
         if self._clear_since_s is None:
             self._clear_since_s = t_s

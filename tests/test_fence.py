@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -259,3 +260,60 @@ def test_path_leaving_the_area_is_found() -> None:
     area = AllowedArea([Polygon(SQUARE)])
     assert path_leaves_area(area, [(10, 10), (50, 50), (90, 90)]) is None
     assert path_leaves_area(area, [(10, 10), (50, 50), (120, 50)]) == (120, 50)
+
+
+# ---- the fence in a boat's configuration and in the simulator -------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _ship_with_fence(tmp_path: Path, fence: dict[str, object]) -> Path:
+    import yaml
+
+    data = yaml.safe_load((ROOT / "config" / "single-boat.yaml").read_text())
+    data["vessel"] = str(ROOT / "config" / "vessels" / "paper-model.yaml")
+    data["fence"] = fence
+    path = tmp_path / "ship.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _square_ll(x0: float, y0: float, x1: float, y1: float) -> list[list[float]]:
+    return [list(FRAME.to_geodetic(x, y)) for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))]
+
+
+def test_a_path_leaving_the_fence_is_refused_or_warned(tmp_path: Path) -> None:
+    from onboard.config import load_ship
+    from onboard.schema import ConfigError
+
+    # single-boat's path runs from (0, -200) to (0, 3000) east: this fence ends at 1000 m.
+    small = {"inclusion_polygons": [{"points": _square_ll(-100, -300, 100, 1000)}]}
+    with pytest.raises(ConfigError) as info:
+        load_ship(_ship_with_fence(tmp_path, small))
+    assert info.value.key == "fence" and "path leaves the fence" in info.value.reason
+    ship = load_ship(_ship_with_fence(tmp_path, {**small, "path_outside": "warn"}))
+    assert ship.fence_area is not None and "path leaves" in ship.warnings[0]
+    big = {"inclusion_polygons": [{"points": _square_ll(-100, -300, 100, 3100)}]}
+    assert load_ship(_ship_with_fence(tmp_path, big)).warnings == ()
+    tie = ((0, 0), (100, 100), (100, 0), (0, 100))
+    bow = {"inclusion_polygons": [{"points": [list(FRAME.to_geodetic(x, y)) for x, y in tie]}]}
+    with pytest.raises(ConfigError, match="intersects itself"):
+        load_ship(_ship_with_fence(tmp_path, bow))
+
+
+def test_fence_current_in_process_stops_short_and_keeps_station() -> None:
+    """The path runs out through the corner with the current behind it: never outside."""
+    from hil.scenario import resolve
+    from hil.sim import metrics_for, run
+
+    (r,) = resolve(ROOT / "config" / "scenarios" / "fence-current.yaml", None)
+    result = run(r)
+    m = metrics_for(r, result)
+    boat = m["boats"]["usv1"]  # type: ignore[index]
+    assert boat["fence_breaches"] == 0 and boat["fence_min_margin_m"] >= 0.0, boat
+    tr = result.traces["usv1"]
+    # It ends keeping station: the last minute within a few metres, in the margin layer.
+    last = tr.t_s >= tr.t_s[-1] - 60.0
+    assert float(np.ptp(tr.x_m[last])) < 5.0 and float(np.ptp(tr.y_m[last])) < 5.0
+    assert [e["layer"] for e in result.fence_events] == ["margin"]  # entered once, held
+    assert boat["peak_thrust_n"] <= 20.0 + 1e-9 and boat["peak_torque_nm"] <= 20.0 + 1e-9
