@@ -82,6 +82,7 @@ class Autopilot:
         self.v_b_ff = 0.0
         self.T_u_hat = 0.0
         self.T_r_hat = 0.0
+        self.r_envelope = 0.0  # r low-passed for the speed envelope (then |.|)
         self._w_dot = 0.0
         self._beta_hat_dot = 0.0
         self._r_r_dot = 0.0
@@ -91,6 +92,7 @@ class Autopilot:
         self._T_u_sent = 0.0
         self._T_r_sent = 0.0
         self._torque_saturated = False
+        self._r_last = 0.0
 
     def reset(self, nav: NavState) -> None:
         """(Re-)initialise on the path by a global nearest-point search (METHOD 3.2).
@@ -107,6 +109,7 @@ class Autopilot:
         # The model-based feed-forward starts from rest; the filtered one from the measurement.
         self.v_b_ff = nav.v_b_mps if self.cfg.guidance.sideslip_feedforward == "measured" else 0.0
         self.T_u_hat = self.T_r_hat = 0.0
+        self.r_envelope = nav.r_rad_s
         self._w_dot = self._beta_hat_dot = self._r_r_dot = self._dd_dot = self._u_ref_dot = 0.0
         self._v_b_ff_dot = 0.0
         self._T_u_sent = self._T_r_sent = 0.0
@@ -133,6 +136,9 @@ class Autopilot:
         alpha = min(dt / tau, 1.0)
         self.T_u_hat += alpha * (self._T_u_sent - self.T_u_hat)
         self.T_r_hat += alpha * (self._T_r_sent - self.T_r_hat)
+        tau_env = self.cfg.control.envelope_rate_filter_s
+        beta = min(dt / tau_env, 1.0) if tau_env > 0.0 else 1.0
+        self.r_envelope += beta * (self._r_last - self.r_envelope)
 
     def tick(
         self,
@@ -154,6 +160,9 @@ class Autopilot:
         ccfg = cfg.control
         vessel = self.vessel
         u, v_b, r, psi = nav.u_mps, nav.v_b_mps, nav.r_rad_s, nav.psi_rad
+        self._r_last = r
+        if self._first_tick or ccfg.envelope_rate_filter_s == 0.0:
+            self.r_envelope = r
 
         r_max = self.budget.r_max(u)
         g = guide(
@@ -188,7 +197,9 @@ class Autopilot:
         # Speed reference (METHOD 7 step 5): envelope, then the rate limiter.
         u_cmd = u_mission_mps
         if ccfg.speed_envelope and self._T_r_max is not None:
-            u_cmd = ctl.speed_envelope(self.budget, u_cmd, wrap(psi_d - psi), r, ref.r_r_rad_s)
+            u_cmd = ctl.speed_envelope(
+                self.budget, u_cmd, wrap(psi_d - psi), abs(self.r_envelope), ref.r_r_rad_s
+            )
         self._u_ref_dot = ctl.speed_reference_rate(ccfg, u_cmd, self.u_ref)
 
         # Control laws (METHOD 7 step 6) and saturation (step 7).

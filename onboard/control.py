@@ -64,6 +64,9 @@ class ControlConfig:
     speed_ref_bandwidth: float = num(default=2.0, gt=0.0, unit="1/s")
     tau_d_s: float = num(default=0.1, gt=0.0, unit="s")  # dirty derivative for psi_d_ddot (4.5)
     speed_envelope: bool = True  # METHOD 5.4-5, active only with a torque limit
+    # The envelope's measured yaw rate r is low-passed with this time constant before |r| is
+    # taken (0 = METHOD 5.4-5 literally, |r| as measured): see README "Deviations" for why.
+    envelope_rate_filter_s: float = num(default=1.0, min=0.0, max=30.0, unit="s")
     max_speed_mps: float = num(default=12.0, gt=0.0, unit="m/s")
     reference_model: ReferenceModelConfig = field(default_factory=ReferenceModelConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)

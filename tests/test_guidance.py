@@ -642,3 +642,32 @@ def test_ilos_removes_the_offset(cfg: GuidanceConfig) -> None:
     y_e, b = simulate_kinematic(cfg, path, -3.0, 3.0, current, 250.0)
     assert abs(y_e) < 2e-3  # 2 mm
     assert b == pytest.approx(math.tan(math.asin(0.1 / 3.0)), abs=1e-3)
+
+
+@pytest.mark.parametrize(("filter_s", "keeps_speed"), [(1.0, True), (0.0, False)])
+def test_speed_envelope_ignores_yaw_rate_noise_when_filtered(
+    filter_s: float, keeps_speed: bool
+) -> None:
+    """At 10 kn this hull's torque budget (40 N m) sustains only ~0.04 rad/s, so METHOD 5.4-5's
+    envelope on the measured |r| cuts the speed on every small heading correction and on
+    gyro noise; its low-passed |r| does not, while a sustained turn still counts."""
+    ctl = ControlConfig(
+        limits=LimitsConfig(max_surge_force_n=30.0, max_yaw_moment_nm=40.0),
+        envelope_rate_filter_s=filter_s,
+    )
+    pilot = Autopilot(
+        vessel(), StraightPath((0.0, 0.0), (5000.0, 0.0)), AutopilotConfig(control=ctl)
+    )
+    u_d = 5.144
+    out = None
+    for k in range(200):  # 10 s of +-0.08 rad/s yaw-rate chatter on a straight course
+        r = 0.08 if k % 2 else -0.08
+        out = pilot.tick(nav_at(StraightPath((0.0, 0.0), (5000.0, 0.0)), 10.0 + 5 * k * 0.05,
+                                0.0, u=u_d, r=r), 0.05 * k, u_d)  # fmt: skip
+    assert out is not None
+    assert (out.u_cmd_mps > 0.95 * u_d) == keeps_speed, out.u_cmd_mps
+    # A sustained turn at that rate still slows the boat, filtered or not.
+    for k in range(200, 400):
+        out = pilot.tick(nav_at(StraightPath((0.0, 0.0), (5000.0, 0.0)), 10.0 + 5 * k * 0.05,
+                                0.0, u=u_d, r=0.08), 0.05 * k, u_d)  # fmt: skip
+    assert out.u_cmd_mps < 0.8 * u_d, out.u_cmd_mps

@@ -13,9 +13,11 @@ import itertools
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
-from hil.rig import run_variant
+from hil.metrics import formation_errors
+from hil.rig import load_truth, run_variant, trace_from_truth, xi_from_truth
 from hil.scenario import resolve
 from onboard.records import read_rows
 
@@ -58,6 +60,7 @@ def faults(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, An
     return _rig(tmp_path_factory, "fault-kill-stop")
 
 
+@pytest.mark.full
 def test_compensated_thresholds_hold_under_a_rogue_publisher(
     rogue: tuple[Path, dict[str, Any]],
 ) -> None:
@@ -74,8 +77,11 @@ def test_compensated_thresholds_hold_under_a_rogue_publisher(
         assert m["fallbacks"] <= 1, (boat, m)  # at most the start, before neighbours appear
 
 
-def test_rogue_samples_never_reach_the_law(rogue: tuple[Path, dict[str, Any]]) -> None:
-    out, _ = rogue
+def test_rogue_samples_are_rejected_and_counted(faults: tuple[Path, dict[str, Any]]) -> None:
+    """The rogue runs through the fault run (CI's one formation run)."""
+    out, doc = faults
+    for boat, m in doc["boats"].items():
+        assert m["peer_rej"] > 0, (boat, m)
     for boat in ("usv1", "usv3", "usv5"):
         log = (out / f"onboard_{boat}.log").read_text()
         counters = log.split("fleet counters ")[-1].splitlines()[0]
@@ -83,6 +89,31 @@ def test_rogue_samples_never_reach_the_law(rogue: tuple[Path, dict[str, Any]]) -
             assert f'"rejected_{reason}": ' in counters, (boat, counters)
         # Replays come back seconds later: caught as stale, or as replays within their epoch.
         assert '"rejected_replay": ' in counters or '"rejected_stale": ' in counters, counters
+
+
+def test_formation_converges_before_the_faults(faults: tuple[Path, dict[str, Any]]) -> None:
+    """Within 300 s, as in `compensated`: every boat within 2 m of its slot just before the
+    kill, on track, and no command beyond its limits over the whole run."""
+    out, doc = faults
+    boats = sorted(doc["boats"])
+    truth = {b: _truth_rows(out, b) for b in boats}
+    r = resolve(FORMATION, "fault-kill-stop")[0]
+    traces = {b: trace_from_truth(r, truth[b], b) for b in boats}
+    n = min(len(tr.t_s) for tr in traces.values())
+    t = traces[boats[0]].t_s[:n]
+    xi = np.column_stack([xi_from_truth(r, b, traces[b])[:n] for b in boats])
+    err = formation_errors(xi)
+    window = (t >= 250.0) & (t < 300.0)
+    assert np.all(np.abs(err[window]) < 2.0), np.max(np.abs(err[window]))
+    for b in boats:
+        y_e = traces[b].y_e_m[(traces[b].t_s >= 200.0) & (traces[b].t_s < 300.0)]
+        assert float(np.sqrt(np.mean(y_e**2))) <= 0.6, b
+        m = doc["boats"][b]
+        assert m["peak_thrust_n"] <= 30.0 + 1e-6 and m["peak_torque_nm"] <= 40.0 + 1e-6
+
+
+def _truth_rows(out: Path, boat: str) -> dict[str, np.ndarray]:
+    return load_truth(out / f"truth_{boat}.csv")
 
 
 def test_killed_boat_is_dropped_and_rejoins(faults: tuple[Path, dict[str, Any]]) -> None:

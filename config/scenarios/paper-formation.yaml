@@ -80,9 +80,11 @@ variants:
   # systemd would (it resumes its mission: nearest point on its path, a fresh boot epoch);
   # later SIGSTOP usv3 for 10 s (a silent radio: the graph splits). Each time the formation must
   # be within 2 m again within 120 s.
+  # The rogue publisher runs through these faults too.
   fault-kill-stop:
     duration_s: 560
     hil:
+      rogue_rate_hz: 50
       process_faults:
         - {boat: usv5, at_s: 300, action: kill}
         - {boat: usv5, at_s: 305, action: restart}
