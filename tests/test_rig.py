@@ -20,6 +20,7 @@ from pymavlink import mavutil
 from hil.metrics import compute_metrics
 from hil.rig import load_truth, run_variant, trace_from_truth
 from hil.scenario import ResolvedScenario, resolve
+from hil.serve import with_speed
 from hil.sim import run as sim_run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,8 +29,13 @@ HIL_STRAIGHT = ROOT / "config" / "scenarios" / "hil-straight.yaml"
 pytestmark = pytest.mark.rig
 
 
+# CI runs the rig at 20x (the scenario file says 10x, the documented runs): lockstep keeps
+# every onboard tick on time in simulated seconds whatever the speed, so only wall time changes.
+RIG_SPEED = 20.0
+
+
 def _variant(name: str) -> ResolvedScenario:
-    return resolve(HIL_STRAIGHT, name)[0]
+    return with_speed(resolve(HIL_STRAIGHT, name)[0], RIG_SPEED)
 
 
 def _rig(
