@@ -205,6 +205,11 @@ class EstimatorConfig:
     max_fix_age_s: float = num(default=3.0, gt=0.0, unit="s")
     max_heading_age_s: float = num(default=1.0, gt=0.0, unit="s")
     max_gyro_age_s: float = num(default=1.0, gt=0.0, unit="s")
+    # A gyro sample older than this (lost ATTITUDE frames) is no longer held: the yaw rate is
+    # propagated with the model, r_dot = F_r(u, v_b, r) + g_r T_r (METHOD 2.4), until the next
+    # sample. On this directionally unstable hull a held rate let a 0.2 s telemetry gap at 3 m/s
+    # grow into a spin (hil-straight fault-corrupt-bytes). 0 = always hold.
+    gyro_gap_model_s: float = num(default=0.08, min=0.0, max=1.0, unit="s")
     max_position_sigma_m: float = num(default=3.0, gt=0.0, unit="m")
     max_heading_sigma_deg: float = num(default=5.0, gt=0.0, unit="deg")
     # Prediction step: longer intervals are split; a gap above max_gap_s resets.
@@ -428,13 +433,27 @@ class StateEstimator:
         h = dt / steps
         gyro_fresh = self._t_gyro is not None and t_s - self._t_gyro <= self.cfg.max_gyro_age_s
         omega = self._omega if gyro_fresh else None
+        gap_s = self.cfg.gyro_gap_model_s
+        t_step = self._t
         for _ in range(steps):
             r = 0.0 if omega is None else omega - self._bias
+            T_r0 = self._T_r_act
             T_u = self._step_thrust(h)
             if self._nav_ready:
+                u, vb = float(self._x[_U]), float(self._x[_VB])
                 self._predict_translation(h, r, T_u)
+                if (
+                    omega is not None
+                    and gap_s > 0.0
+                    and self._t_gyro is not None
+                    and t_step - self._t_gyro >= gap_s
+                ):
+                    T_r = 0.5 * (T_r0 + self._T_r_act)
+                    omega += h * (self.vessel.F_r(u, vb, r) + self.vessel.g_r * T_r)
+                    self._omega = omega
             if self._heading_ready:
                 self._predict_heading(h, omega)
+            t_step += h
         self._omega_used = self._bias if omega is None else omega
         self._t = t_s
         self._check_state("prediction")

@@ -374,9 +374,11 @@ class LinkConfig:
     command_rate_hz: float = (
         10.0  # the service's send_command rate; Rover's RC_OVERRIDE_TIME is 3 s
     )
-    # Several 1 Hz heartbeat periods: lost heartbeats on a lossy link must not look like a dead
-    # FC. Silence of the whole link (FailsafeConfig.link_timeout_s, 1 s) is the fast detector.
-    heartbeat_timeout_s: float = 5.0
+    # Ten 1 Hz heartbeat periods: lost heartbeats on a lossy link must not look like a dead FC.
+    # With 1 % byte errors a 21-byte HEARTBEAT is lost 19 % of the time, and five in a row (the
+    # old 5 s) happened in about one 300 s run in ten (measured: hil-straight fault-corrupt-bytes).
+    # Silence of the whole link (FailsafeConfig.link_timeout_s, 1 s) is the fast detector.
+    heartbeat_timeout_s: float = 10.0
     # Each command frame is sent this many times: on a lossy radio or UART a lost override
     # leaves the previous thrust applied for a whole period, and the controller's model of the
     # applied thrust (estimator, thrust-lag extension) goes wrong by it. 2 x 32 bytes at 20 Hz.
@@ -877,8 +879,11 @@ class FlightControllerLink:
         return self._rate_inflight is not None or bool(self._rate_queue)
 
     def send_heartbeat(self) -> None:
-        """Our HEARTBEAT, so the FC's GCS failsafe (FS_GCS_ENABLE) can stop the boat if we die."""
-        if self._sending():
+        """Our HEARTBEAT, so the FC's GCS failsafe (FS_GCS_ENABLE) can stop the boat if we die.
+
+        Sent `command_copies` times: the FC's failsafe counts seconds without one, and on a
+        lossy link a single copy lost five times running put a live boat in HOLD."""
+        for _ in range(self.cfg.command_copies if self._sending() else 0):
             self._mav.heartbeat_send(
                 mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
                 mavlink2.MAV_AUTOPILOT_INVALID,

@@ -12,6 +12,7 @@ holds neutral until the loop is on time again.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -139,7 +140,12 @@ class Onboard:
         self._last_out: TickOutput | None = None
         self._last_rejection_log_s = -math.inf
         self._logged_rejections: dict[str, int] = {}
-        self.estimator = StateEstimator(self.vessel, cfg.estimator)
+        est_cfg = cfg.estimator
+        lag = ship.autopilot.control.thrust_lag
+        if est_cfg.thrust_lag_s is None and lag.enabled:
+            # One belief about the actuators: the controller's modelled lag (METHOD 5.6).
+            est_cfg = dataclasses.replace(est_cfg, thrust_lag_s=lag.tau_c_s)
+        self.estimator = StateEstimator(self.vessel, est_cfg)
         self.supervisor = Supervisor(cfg.failsafe)
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.overruns = 0

@@ -155,9 +155,9 @@ def test_fault_corrupt_bytes_no_crash_and_still_tracks(
 
 @pytest.mark.xfail(
     strict=False,
-    reason="issue #3 open: with 1 % byte errors the figures vary run to run (measured today: "
-    "settle 63-121 s, heading RMS 0.65-3.4 deg, speed RMS 0.05-0.25 m/s; thresholds 90 s, "
-    "1 deg, 0.1 m/s): occasional heading-filter gating and command transients remain",
+    reason="issue #3 open: with 1 % byte errors, 9 runs (session 2): settle 62-68 s, "
+    "cross-track RMS 0.12-0.22 m, speed RMS 0.041-0.048 m/s, no spin; heading RMS 0.77-1.11 deg "
+    "against 1 deg, over it in 2 of 9 (lost commands leave the FC holding the previous one)",
 )
 def test_fault_corrupt_bytes_meets_noisy_thresholds(
     corrupt: tuple[ResolvedScenario, Path, dict[str, Any]],
