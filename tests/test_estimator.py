@@ -622,3 +622,30 @@ def test_cost_per_tick() -> None:
         f"\n[cost] predict {statistics.median(predict_only) * 1e6:.1f} us, predict + gyro + "
         f"heading + GNSS update {statistics.median(full) * 1e6:.1f} us (median of {len(full)})"
     )
+
+
+@pytest.mark.parametrize("gap_model_s", [0.08, 0.0])
+def test_yaw_rate_is_propagated_with_the_model_through_a_gyro_gap(gap_model_s: float) -> None:
+    """Lost ATTITUDE frames: after gyro_gap_model_s the rate follows r_dot = F_r + g_r T_r
+    (METHOD 2.4) instead of being held; with 0 it is held, as before."""
+    cfg = dataclasses.replace(EstimatorConfig(), gyro_gap_model_s=gap_model_s)
+    run = simulate(30.0, heading_ref=None, open_loop_moment_nm=0.0, est_cfg=cfg)
+    est = run.est
+    nav0 = est.nav()
+    assert nav0 is not None
+    vessel = VesselModel(vessel_params())
+    r, T_r = nav0.r_rad_s, 5.0
+    expected = r
+    for k in range(1, 7):  # 0.3 s without a gyro sample, a 5 N m moment commanded
+        t_next = 30.0 + 0.05 * k
+        est.predict(t_next, 6.0, T_r)
+        # The reference: the same model integrated from when the hold ends.
+        if t_next - 30.0 > gap_model_s > 0.0:
+            expected += 0.05 * (vessel.F_r(nav0.u_mps, nav0.v_b_mps, expected) + vessel.g_r * T_r)
+    nav = est.nav()
+    assert nav is not None
+    if gap_model_s > 0.0:
+        assert nav.r_rad_s - r > 0.5 * vessel.g_r * T_r * 0.2  # it turned, as the model says
+        assert nav.r_rad_s == pytest.approx(expected, abs=0.1)
+    else:
+        assert nav.r_rad_s == pytest.approx(r, abs=1e-12)  # held
