@@ -10,7 +10,7 @@ Prints, as a table:
   neighbours first appeared.
 
 Targets on this 2-core machine: 5 boats >= 4x real time, peer-data age median <= 60 ms,
-20 boats complete with no boat falling back. Usage: `python bench/bench_fleet.py [--quick]`
+20 boats complete with no boat falling back. Usage: `python -m bench.bench_fleet [--quick]`
 (--quick: 200 s of the formation instead of 600 s).
 """
 
@@ -27,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from bench.table import Row, print_table
 from hil.rig import run_variant
 from hil.scenario import load_scenario, resolve_mapping
 from onboard.schema import deep_merge
@@ -138,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(tempfile.mkdtemp(prefix="usv-bench-fleet-"))
     f = formation_run(work, 200.0 if args.quick else None)
     s = scale_run(work) if not args.no_scale else None
-    rows: list[tuple[str, float | None, tuple[str, float] | None]] = [
+    rows: list[Row] = [
         ("paper-formation rig real-time factor", f["rt"], (">=", 4.0)),
         ("  CPU usv-hil serve [% of a core]", f["cpu_serve"], None),
         ("  CPU usv-onboard, mean per boat [%]", f["cpu_onboard"], None),
@@ -152,18 +153,7 @@ def main(argv: list[str] | None = None) -> int:
             ("  CPU usv-hil serve [%]", s["cpu_serve"], None),
             ("  fallbacks after start (all boats)", float(s["late_fallbacks"]), ("<=", 0.0)),
         ]
-    ok = True
-    width = max(len(r[0]) for r in rows)
-    print(f"{'figure':<{width}}  {'value':>9}  target")
-    for name, value, target in rows:
-        shown = "n/a" if value is None else f"{value:9.2f}"
-        goal = "" if target is None else f"{target[0]} {target[1]:g}"
-        if target is not None:
-            met = value is not None and (
-                value <= target[1] if target[0] == "<=" else value >= target[1]
-            )
-            ok &= met
-        print(f"{name:<{width}}  {shown:>9}  {goal}")
+    ok = print_table(rows)
     print("formation:", json.dumps(f["formation"]))
     print("targets met" if ok else "TARGETS MISSED")
     return 0 if ok else 1

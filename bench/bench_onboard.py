@@ -12,7 +12,7 @@ The loop runs SCHED_FIFO (priority 50), as it should on the vessel computer: on 
 the normal scheduler stalls a process for tens of milliseconds now and then.
 
 Targets on this machine: p99 period error <= 2 ms at 50 Hz, median read-to-write <= 2 ms, CPU
-<= 5 % of one core at 20 Hz, rig >= 10x for one boat. Usage: `python bench/bench_onboard.py`.
+<= 5 % of one core at 20 Hz, rig >= 10x for one boat. Usage: `python -m bench.bench_onboard`.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from typing import Any
 
 import yaml
 
+from bench.table import print_table
 from hil.rig import run_variant, ship_file_for
 from hil.scenario import load_scenario, resolve_mapping
 from hil.serve import with_speed
@@ -161,15 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         ("  baseline: reader of the same stream [%]", s20.get("cpu_baseline_pct"), None),
         ("rig real-time factor (300 s, asked 30x)", rig, (">=", 10.0)),
     ]
-    ok = True
-    width = max(len(r[0]) for r in rows)
-    print(f"{'figure':<{width}}  {'value':>9}  target")
-    for name, value, target in rows:
-        shown = "n/a" if value is None else f"{value:9.2f}"
-        goal = "" if target is None else f"{target[0]} {target[1]:g}"
-        if target is not None and value is not None:
-            ok &= value <= target[1] if target[0] == "<=" else value >= target[1]
-        print(f"{name:<{width}}  {shown:>9}  {goal}")
+    ok = print_table(rows)
     print("targets met" if ok else "TARGETS MISSED")
     return 0 if ok else 1
 

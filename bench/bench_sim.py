@@ -9,7 +9,7 @@ Runs the 300 s straight scenario (`paper-straight.yaml`, variant `recommended`: 
 - where a tick's time goes: path frame, guidance, control laws, the rest.
 
 Targets (issue #2): >= 200x real time, tick median <= 150 us. Usage:
-    python bench/bench_sim.py [--repeat N]
+    python -m bench.bench_sim [--repeat N]
 """
 
 from __future__ import annotations

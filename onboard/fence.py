@@ -147,27 +147,38 @@ class Polygon:
         self.len2 = np.maximum(self.dx**2 + self.dy**2, 1e-300)
         self.lo = pts.min(axis=0)
         self.hi = pts.max(axis=0)
+        # For the crossing test: x_cross > x  <=>  px dy < py dx when dy > 0 (flipped if dy < 0).
+        self._dy_safe = self.dy
+        self._up = self.dy > 0.0
 
     @property
     def area_m2(self) -> float:
         return 0.5 * abs(float(np.sum(self.ax * self.by - self.bx * self.ay)))
 
     def contains(self, x: float, y: float) -> bool:
-        ay, by = self.ay, self.by
-        straddle = (ay > y) != (by > y)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x_cross = self.ax + (y - ay) * self.dx / (by - ay)
-        return bool(np.count_nonzero(straddle & (x < x_cross)) % 2)
+        return self.signed_distance(x, y) > 0.0
 
     def boundary_distance(self, x: float, y: float) -> float:
-        t = np.clip(((x - self.ax) * self.dx + (y - self.ay) * self.dy) / self.len2, 0.0, 1.0)
-        ex = self.ax + t * self.dx - x
-        ey = self.ay + t * self.dy - y
-        return float(np.sqrt(np.min(ex * ex + ey * ey)))
+        return abs(self.signed_distance(x, y))
+
+    def bbox_distance(self, x: float, y: float) -> float:
+        """Distance to the bounding box (0 inside it): a lower bound of the boundary distance
+        for a point outside the polygon."""
+        dx = max(self.lo[0] - x, 0.0, x - self.hi[0])
+        dy = max(self.lo[1] - y, 0.0, y - self.hi[1])
+        return math.hypot(dx, dy)
 
     def signed_distance(self, x: float, y: float) -> float:
-        d = self.boundary_distance(x, y)
-        return d if self.contains(x, y) else -d
+        """Nearest-edge distance, positive inside (even-odd crossing count), in one pass."""
+        px, py = x - self.ax, y - self.ay
+        t = np.clip((px * self.dx + py * self.dy) / self.len2, 0.0, 1.0)
+        ex, ey = px - t * self.dx, py - t * self.dy
+        d = math.sqrt(float(np.min(ex * ex + ey * ey)))
+        # Crossing count of a ray towards +x: edges straddling y whose crossing is right of x.
+        straddle = (self.ay > y) != (self.by > y)
+        cross = px * self._dy_safe < py * self.dx  # sign test, no division
+        inside = int(np.count_nonzero(straddle & (cross == self._up))) % 2 == 1
+        return d if inside else -d
 
 
 class Circle:
@@ -238,6 +249,10 @@ class AllowedArea:
         for z in self.inclusions:
             sd = min(sd, z.signed_distance(x, y))
         for z in self.exclusions:
+            # Outside an exclusion's bounding box its -sd is at least the box distance: skip it
+            # when that cannot lower the minimum (most ticks, most zones).
+            if isinstance(z, Polygon) and z.bbox_distance(x, y) >= sd:
+                continue
             sd = min(sd, -z.signed_distance(x, y))
         return sd
 
