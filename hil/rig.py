@@ -114,6 +114,24 @@ class Child:
         return self.proc.returncode
 
 
+def write_resolved_scenario(r: ResolvedScenario, out_dir: Path) -> Path:
+    """The variant as the rig resolved it (overrides included), as a scenario file of its own,
+    so `usv-hil serve` runs exactly that: file paths in it made absolute."""
+    raw: dict[str, Any] = json.loads(json.dumps(r.raw))  # a deep copy of plain data
+    raw.pop("variants", None)
+    base = r.source.parent
+    raw["vessel"] = str((base / raw["vessel"]).resolve())
+    plant = raw.get("plant") or {}
+    if plant.get("vessel"):
+        plant["vessel"] = str((base / plant["vessel"]).resolve())
+    fence = raw.get("fence") or {}
+    if fence.get("plan_file"):
+        fence["plan_file"] = str((base / fence["plan_file"]).resolve())
+    path = out_dir / "scenario.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
 def free_tcp_ports(n: int) -> list[int]:
     """n loopback ports nobody listens on right now (the kernel picks them)."""
     sockets = [socket.socket(socket.AF_INET, socket.SOCK_STREAM) for _ in range(n)]
@@ -329,7 +347,7 @@ def run_variant(
         load_ship(ship_path)
     serve = Child(
         "serve",
-        [sys.executable, "-m", "hil.cli", "serve", str(r.source), "--variant", r.variant,
+        [sys.executable, "-m", "hil.cli", "serve", str(write_resolved_scenario(r, out_dir)),
          "--out", str(out_dir), "--link-dir", str(link_dir), "--clock", str(clock_path),
          "--speed", str(cfg.hil.speed_factor), "--wait-onboard-s", "60"],
         out_dir / "serve.log",

@@ -152,6 +152,8 @@ def resolve(path: str | Path, variant: str | None) -> list[ResolvedScenario]:
     base, variants = load_scenario(file)
     source = str(file)
     build(ScenarioConfig, base, source)  # base errors are reported against the base keys
+    if variant == "base" and not variants:
+        variant = None  # a file without variants runs as "base" (what the rig passes on)
     if variant is not None and variant not in variants:
         known = ", ".join(sorted(variants)) or "none"
         raise ConfigError(source, "variants", f"no variant {variant!r} (known: {known})")
