@@ -9,6 +9,7 @@ vessel file, the record directory) are relative to the file itself.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,7 +53,39 @@ class PathConfig:
 
 @dataclass(frozen=True)
 class MissionConfig:
+    """u_d(t): a constant `speed_mps`, or a `schedule` of [t_s, speed_mps] breakpoints in fleet
+    seconds since `epoch_s` (piecewise linear, held before the first and after the last), so
+    that every boat of a fleet changes speed at the same moment. On the bench fleet time starts
+    at 0; at sea it is UTC, so set `epoch_s` to the mission's start as a UNIX time."""
+
     speed_mps: float = num(gt=0.0, max=30.0, unit="m/s")  # u_d: relative surge to hold
+    schedule: tuple[tuple[float, float], ...] = ()
+    epoch_s: float = num(default=0.0, min=0.0, unit="s")
+
+    def __post_init__(self) -> None:
+        times = [t for t, _ in self.schedule]
+        if any(b <= a for a, b in itertools.pairwise(times)):
+            raise ValueError("schedule: times must increase")
+        for t, u in self.schedule:
+            if not (math.isfinite(t) and math.isfinite(u) and 0.0 < u <= 30.0):
+                raise ValueError(f"schedule: ({t}, {u}) is not [time s, speed 0-30 m/s]")
+
+    def speed_at(self, t_fleet_s: float) -> float:
+        """u_d at a fleet time."""
+        if not self.schedule:
+            return self.speed_mps
+        t = t_fleet_s - self.epoch_s
+        pts = self.schedule
+        if t <= pts[0][0]:
+            return pts[0][1]
+        for (t0, u0), (t1, u1) in itertools.pairwise(pts):
+            if t <= t1:
+                return u0 + (u1 - u0) * (t - t0) / (t1 - t0)
+        return pts[-1][1]
+
+    @property
+    def min_speed_mps(self) -> float:
+        return min([self.speed_mps, *(u for _, u in self.schedule)])
 
 
 @dataclass(frozen=True)
@@ -106,6 +139,13 @@ class FleetConfig:
 
     def __post_init__(self) -> None:
         _check_name("fleet_id", self.fleet_id)
+        h = self.formation.coordination.h_mps
+        if self.mission.min_speed_mps <= h:
+            # METHOD 6.2: u_d in [u_min + h, u_max - h], so that u_c stays positive.
+            raise ValueError(
+                f"mission: u_d ({self.mission.min_speed_mps:g} m/s at its lowest) must exceed "
+                f"the coordination bound h ({h:g} m/s)"
+            )
 
 
 @dataclass(frozen=True)

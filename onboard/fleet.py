@@ -167,6 +167,10 @@ class Coordinator:
             flags=int(flags),
         )
 
+    def rejections(self) -> dict[str, int]:
+        """Peer samples rejected so far, by reason ("not-neighbour" is not a rejection)."""
+        return {k: v for k, v in self.table.rejections.items() if k != "not-neighbour"}
+
     def take_events(self) -> list[FleetEvent]:
         events, self.events = self.events, []
         return events

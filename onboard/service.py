@@ -321,7 +321,7 @@ class Onboard:
         out: TickOutput | None = None
         throttle = steering = 0.0
         t_fleet_s = self.fleet_time_s()
-        u_mission = self.ship.mission.speed_mps
+        u_mission = self.ship.mission.speed_at(t_fleet_s)
         self._formation = None
         if self.fleet is not None:
             self.fleet.receive(t_fleet_s)
@@ -364,7 +364,7 @@ class Onboard:
         frame = self.autopilot.path.frame(self.autopilot.w)
         f = FenceInput(
             nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, nav.current_x_mps, nav.current_y_mps,
-            stop_m, frame.gamma_p_rad, self.ship.mission.speed_mps,
+            stop_m, frame.gamma_p_rad, self.ship.mission.speed_at(self.fleet_time_s()),
         )  # fmt: skip
         old = self._fence_state.layer if self._fence_state is not None else "clear"
         state = self._fence_state = self.fence.update(f)
@@ -399,9 +399,8 @@ class Onboard:
 
     def _announce_fleet(self, now_s: float) -> None:
         assert self.fleet is not None
-        table = self.fleet.coordinator.table
         if now_s - self._last_rejection_log_s >= _REJECTION_LOG_INTERVAL_S:
-            counts = {k: v for k, v in table.rejections.items() if k != "not-neighbour"}
+            counts = self.fleet.coordinator.rejections()
             if counts != self._logged_rejections:
                 log.warning("fleet: rejected peer samples so far %s", json.dumps(counts))
                 self._logged_rejections = counts
@@ -446,9 +445,7 @@ class Onboard:
             if self.fleet is not None:
                 # Fleet health for any ground station (and the rig's metrics).
                 co = self.fleet.coordinator
-                rejected = float(
-                    sum(n for why, n in co.table.rejections.items() if why != "not-neighbour")
-                )
+                rejected = float(sum(co.rejections().values()))
                 self.link.send_named_float("peer_rej", rejected, boot_ms)
                 self.link.send_named_float("fallbacks", float(co.fallbacks), boot_ms)
                 self.link.send_named_float("nbrs", float(len(co.live)), boot_ms)
@@ -515,6 +512,9 @@ class Onboard:
             co = self.fleet.coordinator
             n = len(co.member.neighbours)
             parts.append(f"neighbours {len(co.live)}/{n}" + (" SPLIT" if co.split else ""))
+            rejected = sum(co.rejections().values())
+            if rejected:
+                parts.append(f"peer samples rejected {rejected}")
         fs = self._fence_state
         if self.fence is None:
             parts.append("fence none")
@@ -592,7 +592,10 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
             log.warning("cannot set SCHED_FIFO priority (%s): normal scheduling", exc)
     period = onboard.period_s
     fault_late_s = cfg.failsafe.overrun_fault_s
-    t_next = clock.now_s()
+    # Tick on the fleet's period grid (fleet time a multiple of the period), so that every boat
+    # ticks at the same instants and a neighbour's sample is one period old when it is used, not
+    # up to two (METHOD 6.3's extrapolation covers the rest).
+    t_next = clock.now_s() + (-clock.fleet_time_s()) % period
     stats = LoopStats()
     last_prune_s = clock.now_s()
     code = 0

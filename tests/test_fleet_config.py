@@ -97,3 +97,22 @@ def test_field_fleet_slots_follow_method_6_1() -> None:
     assert (usv2.along_m, usv2.lateral_m) == pytest.approx((-212.13, -212.13), abs=0.01)
     assert (usv3.along_m, usv3.lateral_m) == pytest.approx((-212.13, 212.13), abs=0.01)
     assert fleet.formation.listens_to()["usv1"] == {"usv2", "usv3"}
+
+
+def test_speed_schedule_is_piecewise_linear_in_fleet_time() -> None:
+    from onboard.config import MissionConfig
+
+    m = MissionConfig(speed_mps=5.0, schedule=((0.0, 3.0), (100.0, 5.0)), epoch_s=1000.0)
+    assert m.speed_at(900.0) == 3.0  # held before the first breakpoint
+    assert m.speed_at(1050.0) == pytest.approx(4.0)
+    assert m.speed_at(5000.0) == 5.0
+    assert MissionConfig(speed_mps=2.0).speed_at(123.0) == 2.0
+    with pytest.raises(ValueError, match="increase"):
+        MissionConfig(speed_mps=2.0, schedule=((10.0, 2.0), (5.0, 3.0)))
+
+
+def test_u_d_must_exceed_the_coordination_bound(tmp_path: Path) -> None:
+    path = _write(tmp_path, None, lambda f: f.update(mission={"speed_mps": 0.8}))
+    with pytest.raises(ConfigError) as info:
+        load_ship(path)
+    assert info.value.key == "mission" and "coordination bound" in info.value.reason
