@@ -65,6 +65,7 @@ def formation_run(work: Path, duration_s: float | None) -> dict[str, Any]:
     p99s = [s["peer_age_ms_p99"] for s in summaries.values() if "peer_age_ms_p99" in s]
     return {
         "rt": doc["real_time_factor"],
+        "rt_running": doc["serve"].get("achieved_speed_factor"),
         "cpu_serve": 100.0 * cpu["serve"] / wall,
         "cpu_onboard": statistics.mean(onboard_cpu),
         "age_median": statistics.median(medians) if medians else None,
@@ -141,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     s = scale_run(work) if not args.no_scale else None
     rows: list[Row] = [
         ("paper-formation rig real-time factor", f["rt"], (">=", 4.0)),
+        ("  once running (the emulator's own figure)", f["rt_running"], None),
         ("  CPU usv-hil serve [% of a core]", f["cpu_serve"], None),
         ("  CPU usv-onboard, mean per boat [%]", f["cpu_onboard"], None),
         ("peer-data age at use, median [ms]", f["age_median"], ("<=", 60.0)),
