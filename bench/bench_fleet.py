@@ -37,6 +37,9 @@ FORMATION = ROOT / "config" / "scenarios" / "paper-formation.yaml"
 SCALE_BOATS = 20
 SCALE_DURATION_S = 120.0
 SCALE_SPEED = 1.0  # 20 processes on 2 cores: real time
+# Asked of the rig for the five boats: the scenario's 4x leaves nothing for the start-up, which
+# the real-time factor includes; the emulator never runs faster than it is asked to.
+FORMATION_SPEED = 5.0
 
 
 def _fleet_summaries(out: Path) -> dict[str, dict[str, float]]:
@@ -49,9 +52,10 @@ def _fleet_summaries(out: Path) -> dict[str, dict[str, float]]:
     return found
 
 
-def formation_run(work: Path, duration_s: float | None) -> dict[str, Any]:
+def formation_run(work: Path, duration_s: float | None, speed: float) -> dict[str, Any]:
     base, variants = load_scenario(FORMATION)
     merged = deep_merge(base, variants["compensated"])
+    merged["hil"]["speed_factor"] = speed
     if duration_s is not None:
         merged["duration_s"] = duration_s
     r = resolve_mapping(FORMATION, "compensated", merged)
@@ -136,12 +140,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="200 s of the formation, not 600")
     parser.add_argument("--no-scale", action="store_true", help="skip the 20-boat run")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=FORMATION_SPEED,
+        help="the speed asked of the rig for the formation (the figure is what it achieves)",
+    )
     args = parser.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="usv-bench-fleet-"))
-    f = formation_run(work, 200.0 if args.quick else None)
+    f = formation_run(work, 200.0 if args.quick else None, args.speed)
     s = scale_run(work) if not args.no_scale else None
     rows: list[Row] = [
-        ("paper-formation rig real-time factor", f["rt"], (">=", 4.0)),
+        (f"paper-formation rig real-time factor (asked {args.speed:g}x)", f["rt"], (">=", 4.0)),
         ("  once running (the emulator's own figure)", f["rt_running"], None),
         ("  CPU usv-hil serve [% of a core]", f["cpu_serve"], None),
         ("  CPU usv-onboard, mean per boat [%]", f["cpu_onboard"], None),
