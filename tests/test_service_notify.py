@@ -182,6 +182,7 @@ def test_ready_status_watchdog_stall_and_clean_stop(tmp_path: Path) -> None:
         assert len(readies) == 1
         statuses = [d for _, d in notify.got if "STATUS=" in d]
         assert any("xte" in s for s in statuses), statuses
+        print("last STATUS lines:", *statuses[-3:], sep="\n")  # for the README
     # The run's records are closed and whole: the CSV parses to its last line.
     (run_dir,) = (tmp_path / "records").iterdir()
     header, rows = read_rows(run_dir / "state.csv")
