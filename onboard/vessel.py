@@ -158,3 +158,34 @@ class VesselModel:
             y_b - self.eps_m * math.sin(psi),
             v_b - self.eps_m * r,
         )
+
+
+def froude_scaled(
+    params: VesselParams, scale: float, name: str, thrust_lag_s: float | None = None
+) -> VesselParams:
+    """The same hull `scale` times longer, Froude-similar (METHOD 5.5).
+
+    Lengths scale with lambda, speeds and times with sqrt(lambda), masses and forces with
+    lambda^3, inertias with lambda^5, moments with lambda^4. So kg: ^3, kg m: ^4, kg m^2: ^5;
+    damping (force per speed) kg/s: ^2.5, kg m/s: ^3.5, kg m^2/s: ^4.5; b11 and b32 (force per
+    force, moment per moment) unchanged, b22 (force per moment, 1/m) ^-1. The thrust lag scales
+    as a time unless given. Thrust limits (forces ^3, moments ^4) belong to the ship file.
+    """
+    if not (math.isfinite(scale) and scale > 0.0):
+        raise ValueError(f"scale: must be a positive number (got {scale!r})")
+    lam = scale
+    m, d, b = params.mass, params.damping, params.input
+    return VesselParams(
+        name=name,
+        mass=MassMatrix(m.m11 * lam**3, m.m22 * lam**3, m.m23 * lam**4, m.m33 * lam**5),
+        damping=DampingMatrix(
+            d.d11 * lam**2.5,
+            d.d22 * lam**2.5,
+            d.d23 * lam**3.5,
+            d.d32 * lam**3.5,
+            d.d33 * lam**4.5,
+        ),
+        input=InputMatrix(b.b11, b.b22 / lam, b.b32),
+        length_m=params.length_m * lam,
+        thrust_lag_s=params.thrust_lag_s * math.sqrt(lam) if thrust_lag_s is None else thrust_lag_s,
+    )

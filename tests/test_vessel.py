@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 
-from hil.plant import CurrentConfig, Plant
+from hil.plant import CurrentConfig, Plant, PlantState
 from hil.scenario import plant_params_from_vessel
 from onboard.schema import load
-from onboard.vessel import VesselModel, VesselParams
+from onboard.vessel import VesselModel, VesselParams, froude_scaled
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_MODEL = ROOT / "config" / "vessels" / "paper-model.yaml"
@@ -134,3 +135,38 @@ def test_printed_model_terms_would_not_agree(model: VesselModel) -> None:
     """The printed Y(u) of eq. (16) overstates sway damping ~6x at 1 m/s (errata 5)."""
     printed_Y = -1.0186 * 1.0 - 0.1932
     assert printed_Y / model.Y(1.0) == pytest.approx(5.85, abs=0.05)
+
+
+def test_field_boat_file_is_the_froude_scaled_model(params: VesselParams) -> None:
+    """config/vessels/field-boat.yaml = froude_scaled(paper-model, 6.6) (issue #5)."""
+    expected = froude_scaled(params, 6.6, "field-boat", thrust_lag_s=0.4)
+    path = Path(__file__).resolve().parents[1] / "config" / "vessels" / "field-boat.yaml"
+    got = load(VesselParams, path)
+    for group in ("mass", "damping", "input"):
+        for key, value in asdict(getattr(expected, group)).items():
+            assert getattr(getattr(got, group), key) == pytest.approx(value, rel=1e-7), key
+    assert got.length_m == pytest.approx(8.283, abs=1e-3)
+    assert VesselModel(got).eps_m == pytest.approx(6.6 * VesselModel(params).eps_m)
+
+
+@pytest.mark.parametrize("scale", [2.0, 6.6])
+def test_froude_scaled_hull_moves_similarly(params: VesselParams, scale: float) -> None:
+    """Similarity: forces x lambda^3, moments x lambda^4, times x sqrt(lambda) give the same
+    motion with lengths x lambda and speeds x sqrt(lambda), through the plant's equations."""
+    big = froude_scaled(params, scale, "big")
+    small_plant = Plant(plant_params_from_vessel(params, 0.0), CurrentConfig())
+    big_plant = Plant(plant_params_from_vessel(big, 0.0), CurrentConfig())
+    s = PlantState(0.0, 0.0, 0.3, 1.0, 0.1, 0.05)
+    root = math.sqrt(scale)
+    b = PlantState(0.0, 0.0, 0.3, 1.0 * root, 0.1 * root, 0.05 / root)
+    dt = 0.01
+    for k in range(2000):  # 20 s of the small hull, turning and accelerating
+        t = k * dt
+        T_u, T_r = 8.0 + 4.0 * math.sin(0.3 * t), 3.0 * math.sin(0.5 * t)
+        small_plant.step(s, t, dt, T_u, T_r)
+        big_plant.step(b, t * root, dt * root, T_u * scale**3, T_r * scale**4)
+    assert b.x_m == pytest.approx(scale * s.x_m, rel=1e-6, abs=1e-6)
+    assert b.y_m == pytest.approx(scale * s.y_m, rel=1e-6, abs=1e-6)
+    assert b.psi_rad == pytest.approx(s.psi_rad, abs=1e-9)
+    assert b.u_mps == pytest.approx(root * s.u_mps, rel=1e-6)
+    assert b.r_rad_s == pytest.approx(s.r_rad_s / root, rel=1e-6, abs=1e-9)
