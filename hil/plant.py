@@ -67,6 +67,42 @@ class CurrentConfig:
         return self.speed_mps * math.cos(psi_c), self.speed_mps * math.sin(psi_c)
 
 
+@dataclass(frozen=True)
+class WindConfig:
+    """A steady wind and the boat's windage (issue #5's field experiment).
+
+    Loads at the body origin from the apparent wind (wind minus the hull's ground velocity) in
+    body axes: quadratic drag X = 1/2 rho C_d A_front u_a |u_a|, Y = 1/2 rho C_d A_lat v_a |v_a|,
+    and a yaw moment N = Y x_ce from the lateral centre of effort x_ce ahead of the body origin.
+    """
+
+    speed_mps: float = num(default=0.0, min=0.0, max=60.0, unit="m/s")
+    from_deg: float = num(default=0.0, unit="deg")  # where it blows from: 135 = south-easterly
+    frontal_area_m2: float = num(default=0.0, min=0.0, unit="m^2")
+    lateral_area_m2: float = num(default=0.0, min=0.0, unit="m^2")
+    drag_coefficient: float = num(default=1.0, min=0.0, max=3.0)
+    centre_of_effort_x_m: float = num(default=0.0, unit="m")
+    air_density_kg_m3: float = num(default=1.225, gt=0.0, unit="kg/m^3")
+
+    def velocity(self) -> tuple[float, float]:
+        """The air's velocity over ground (north, east) [m/s]."""
+        to = math.radians(self.from_deg) + math.pi
+        return self.speed_mps * math.cos(to), self.speed_mps * math.sin(to)
+
+    def loads(self, psi: float, vg_x: float, vg_y: float) -> tuple[float, float, float]:
+        """(X, Y, N) on the hull for heading psi and ground velocity (vg_x, vg_y)."""
+        if self.speed_mps == 0.0 and self.frontal_area_m2 == 0.0 and self.lateral_area_m2 == 0.0:
+            return 0.0, 0.0, 0.0
+        wx, wy = self.velocity()
+        ax, ay = wx - vg_x, wy - vg_y
+        c, s = math.cos(psi), math.sin(psi)
+        u_a, v_a = ax * c + ay * s, -ax * s + ay * c
+        q = 0.5 * self.air_density_kg_m3 * self.drag_coefficient
+        X = q * self.frontal_area_m2 * u_a * abs(u_a)
+        Y = q * self.lateral_area_m2 * v_a * abs(v_a)
+        return X, Y, Y * self.centre_of_effort_x_m
+
+
 @dataclass(slots=True)
 class PlantState:
     """Body-origin state: position, heading, velocities relative to the water (eta, nu_r)."""
@@ -88,6 +124,7 @@ class Plant:
 
     params: PlantParams
     current: CurrentConfig = field(default_factory=CurrentConfig)
+    wind: WindConfig = field(default_factory=WindConfig)
 
     def __post_init__(self) -> None:
         p = self.params
@@ -104,10 +141,12 @@ class Plant:
         # Kinematics, eq. (1): eta_dot = J(psi) nu_r + V_c.
         x_dot = u * c - v * sn + Vx
         y_dot = u * sn + v * c + Vy
-        # Kinetics: M nu_r_dot = B tau - C(nu_r) nu_r - D nu_r.
-        f1 = p.b11 * T_u + (p.m22 * v + p.m23 * r) * r - p.d11 * u
-        f2 = p.b22 * T_r - p.m11 * u * r - p.d22 * v - p.d23 * r
-        f3 = p.b32 * T_r - (p.m22 * v + p.m23 * r) * u + p.m11 * u * v - p.d32 * v - p.d33 * r
+        # Wind loads from the apparent wind (zero without wind or windage).
+        Xw, Yw, Nw = self.wind.loads(psi, x_dot, y_dot)
+        # Kinetics: M nu_r_dot = B tau + tau_wind - C(nu_r) nu_r - D nu_r.
+        f1 = p.b11 * T_u + Xw + (p.m22 * v + p.m23 * r) * r - p.d11 * u
+        f2 = p.b22 * T_r + Yw - p.m11 * u * r - p.d22 * v - p.d23 * r
+        f3 = p.b32 * T_r + Nw - (p.m22 * v + p.m23 * r) * u + p.m11 * u * v - p.d32 * v - p.d33 * r
         u_dot = f1 / p.m11
         v_dot = (p.m33 * f2 - p.m23 * f3) / self._det
         r_dot = (p.m22 * f3 - p.m23 * f2) / self._det

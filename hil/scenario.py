@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.hilspec import HilSpec
-from hil.plant import CurrentConfig, PlantParams
+from hil.plant import CurrentConfig, PlantParams, WindConfig
 from onboard.autopilot import AutopilotConfig
 from onboard.fence import FenceConfig
 from onboard.formation import FormationSpec
@@ -69,6 +69,7 @@ class ScenarioConfig:
     steady_start_s: float = num(default=0.0, min=0.0, unit="s")
     steady_end_s: float | None = num(default=None, gt=0.0, unit="s")
     current: CurrentConfig = field(default_factory=CurrentConfig)
+    wind: WindConfig = field(default_factory=WindConfig)
     plant: PlantSpec = field(default_factory=PlantSpec)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     # The fleet's slots, graph and speed-law gains (METHOD 6); None: every boat on the path itself.

@@ -215,7 +215,9 @@ class _Boat:
         self.thrusters = hil.thrusters
         self.frame = frame
         # The actuator lag acts on the forces after the thruster model: the plant's thrust lag.
-        self.plant = Plant(replace(resolved.plant, thrust_lag_s=hil.thrust_lag_s), cfg.current)
+        self.plant = Plant(
+            replace(resolved.plant, thrust_lag_s=hil.thrust_lag_s), cfg.current, cfg.wind
+        )
         ini = cfg.boats[boat_id].initial
         self.state = PlantState(
             ini.x_m, ini.y_m, math.radians(ini.psi_deg), ini.u_mps, ini.v_mps, ini.r_rad_s

@@ -79,7 +79,7 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
     """Run one scenario variant to its end (duration, or every boat at the end of its path)."""
     cfg = resolved.config
     vessel = VesselModel(resolved.vessel)
-    plant = Plant(resolved.plant, cfg.current)
+    plant = Plant(resolved.plant, cfg.current, cfg.wind)
     reference = build_path(cfg.path)
     own_paths: dict[str, Track] = dict.fromkeys(cfg.boats, reference)
     members: dict[str, FormationMember] = {}

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.plant import CurrentConfig, Plant, PlantState
+from hil.plant import CurrentConfig, Plant, PlantState, WindConfig
 from hil.scenario import plant_params_from_vessel
 from onboard.schema import load
 from onboard.vessel import VesselModel, VesselParams, froude_scaled
@@ -170,3 +170,26 @@ def test_froude_scaled_hull_moves_similarly(params: VesselParams, scale: float) 
     assert b.psi_rad == pytest.approx(s.psi_rad, abs=1e-9)
     assert b.u_mps == pytest.approx(root * s.u_mps, rel=1e-6)
     assert b.r_rad_s == pytest.approx(s.r_rad_s / root, rel=1e-6, abs=1e-9)
+
+
+def test_wind_loads_and_drift(params: VesselParams) -> None:
+    """Quadratic windage: a head wind pushes back, a beam wind sideways with N = Y x_ce; a
+    boat without thrust drifts downwind, and its drift tends to the wind's direction."""
+    wind = WindConfig(
+        speed_mps=3.7, from_deg=135.0, frontal_area_m2=0.1, lateral_area_m2=0.3,
+        centre_of_effort_x_m=0.1,
+    )  # fmt: skip
+    wx, wy = wind.velocity()
+    assert (wx, wy) == pytest.approx(
+        (3.7 * math.cos(math.radians(315)), 3.7 * math.sin(math.radians(315)))
+    )
+    X, Y, N = wind.loads(math.radians(135.0), 0.0, 0.0)  # bow into it
+    q = 0.5 * 1.225 * 1.0
+    assert pytest.approx(-q * 0.1 * 3.7**2) == X and pytest.approx(0.0, abs=1e-9) == Y
+    X, Y, N = wind.loads(math.radians(45.0), 0.0, 0.0)  # wind on the starboard beam
+    assert pytest.approx(-q * 0.3 * 3.7**2) == Y and pytest.approx(0.1 * Y) == N
+    plant = Plant(plant_params_from_vessel(params, 0.0), CurrentConfig(), wind)
+    s = PlantState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    for k in range(6000):  # 60 s adrift
+        plant.step(s, 0.01 * k, 0.01, 0.0, 0.0)
+    assert s.x_m > 1.0 and s.y_m < -1.0  # carried towards the north-west
