@@ -200,15 +200,19 @@ def plot_runs(
     return written
 
 
-def plot_formation_errors(
+def plot_per_boat(
     t_s: Mapping[str, FloatArray],
     errors_m: Mapping[str, Mapping[str, FloatArray]],
     out_dir: Path,
     title: str,
+    file_name: str = "formation_error.png",
+    what: str = "longitudinal formation error",
+    ylabel: str = "along-track [m]",
 ) -> Path:
-    """Longitudinal (along-track formation) error per boat, one line per variant (paper Fig. 19).
+    """One error series per boat, one line per variant (the paper's Figs. 19-21 and 23-26).
 
-    ``errors_m[variant][boat]`` is xi_j minus the fleet mean of xi at the ticks ``t_s[variant]``.
+    ``errors_m[variant][boat]`` is sampled at the ticks ``t_s[variant]``; by default the
+    longitudinal formation error, xi_j minus the fleet mean of xi.
     """
     import matplotlib
 
@@ -225,13 +229,13 @@ def plot_formation_errors(
             for i, (variant, per_boat) in enumerate(errors_m.items()):
                 if boat in per_boat:
                     ax.plot(t_s[variant], per_boat[boat], color=f"C{i % 10}", label=variant)
-            ax.set_ylabel("along-track [m]")
+            ax.set_ylabel(ylabel)
             ax.set_title(boat, fontsize=10, loc="left")
             ax.grid(True, alpha=0.4)
         axes[0, 0].legend(loc="best", fontsize=9)
         axes[-1, 0].set_xlabel("time [s]")
-        fig.suptitle(f"{title}: longitudinal formation error", fontsize=13)
-        path = Path(out_dir) / "formation_error.png"
+        fig.suptitle(f"{title}: {what}", fontsize=13)
+        path = Path(out_dir) / file_name
         fig.savefig(path, dpi=_DPI)
     finally:
         plt.close(fig)

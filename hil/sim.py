@@ -290,7 +290,7 @@ def run_file(
 
             files = plot_runs(all_traces, out, name)
             if resolved[0].config.formation is not None:
-                files.append(_plot_formation(all_traces, all_extras, out, name))
+                files += _plot_formation(all_traces, all_extras, out, name)
             if progress:
                 progress(f"plots: {', '.join(p.name for p in files)}")
         except RuntimeError as exc:  # matplotlib missing: metrics and CSVs are still written
@@ -307,18 +307,28 @@ def _plot_formation(
     extras: dict[str, dict[str, dict[str, np.ndarray]]],
     out: Path,
     name: str,
-) -> Path:
-    from hil.metrics import formation_errors
-    from hil.plots import plot_formation_errors
+) -> list[Path]:
+    """The paper's Figs. 19-21 for a formation: longitudinal, heading and speed errors."""
+    from hil.metrics import formation_errors, wrap_to_pi
+    from hil.plots import plot_per_boat
 
-    times, errs = {}, {}
+    times, along, heading, speed = {}, {}, {}, {}
     for variant, per_boat in traces.items():
         boats = list(per_boat)
         n = min(len(per_boat[b].t_s) for b in boats)
         times[variant] = per_boat[boats[0]].t_s[:n]
         err = formation_errors(np.column_stack([extras[variant][b]["xi_m"][:n] for b in boats]))
-        errs[variant] = {b: err[:, k] for k, b in enumerate(boats)}
-    return plot_formation_errors(times, errs, out, name)
+        along[variant] = {b: err[:, k] for k, b in enumerate(boats)}
+        heading[variant] = {
+            b: np.degrees(wrap_to_pi(tr.psi_rad[:n] - tr.psi_d_rad[:n]))
+            for b, tr in per_boat.items()
+        }
+        speed[variant] = {b: tr.u_mps[:n] - tr.u_mission_mps[:n] for b, tr in per_boat.items()}
+    return [
+        plot_per_boat(times, along, out, name),
+        plot_per_boat(times, heading, out, name, "heading_error.png", "heading error", "[deg]"),
+        plot_per_boat(times, speed, out, name, "speed_error.png", "speed error (u - u_c)", "[m/s]"),
+    ]
 
 
 def _fmt(v: object) -> str:
