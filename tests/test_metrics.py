@@ -379,3 +379,59 @@ def test_plot_runs_without_matplotlib_says_install_plot_extra(
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     with pytest.raises(RuntimeError, match="plot"):
         plot_runs({"v": {"b": _synthetic_run(5.0, 1.0)}}, tmp_path, "t")
+
+
+# --- formation -------------------------------------------------------------------------------
+
+
+def test_formation_metrics_closed_form() -> None:
+    """Two boats whose slot-normalised progress differs by 10 exp(-t/20) m, 30 m apart."""
+    from hil.metrics import formation_errors, formation_metrics
+
+    t = np.arange(0.0, 200.0, 0.5)
+    gap = 10.0 * np.exp(-t / 20.0)
+    xi = np.column_stack([5.0 * t + gap / 2, 5.0 * t - gap / 2])
+    err = formation_errors(xi)
+    assert err[:, 0] == pytest.approx(gap / 2) and err[:, 1] == pytest.approx(-gap / 2)
+    x = np.column_stack([5.0 * t, 5.0 * t])
+    y = np.column_stack([np.zeros_like(t), np.full_like(t, 30.0)])
+    m = formation_metrics(t, xi, x, y, (100.0, None))
+    # |err| = 5 exp(-t/20) < 2 from t = 20 ln 2.5 = 18.33 s: the first tick after it.
+    assert m.converge_time_s == pytest.approx(18.5)
+    steady = gap[t >= 100.0] / 2
+    assert m.along_track_rms_m == pytest.approx(float(np.sqrt(np.mean(steady**2))))
+    assert m.along_track_max_m == pytest.approx(float(steady.max()))
+    assert m.min_separation_m == pytest.approx(30.0)
+
+
+def test_formation_errors_leave_out_dead_boats() -> None:
+    from hil.metrics import formation_errors
+
+    xi = np.array([[0.0, 10.0, 500.0]])
+    live = np.array([[True, True, False]])
+    err = formation_errors(xi, live)
+    assert err[0, 0] == pytest.approx(-5.0) and err[0, 1] == pytest.approx(5.0)
+    assert np.isnan(err[0, 2])
+
+
+def test_formation_run_writes_the_formation_figures(tmp_path: Path) -> None:
+    """`usv-hil sim` on a (shortened) formation: metrics with a formation object, Figs. 17-21."""
+    import yaml
+
+    from hil.sim import run_file
+
+    src = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "paper-formation.yaml"
+    doc = yaml.safe_load(src.read_text())
+    doc["vessel"] = str((src.parent / doc["vessel"]).resolve())
+    doc["duration_s"] = 20.0
+    doc["steady_start_s"] = 10.0
+    doc["variants"] = {"compensated": {}}
+    path = tmp_path / "short.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    out = run_file(path, tmp_path / "out", progress=None)
+    formation = out["runs"]["compensated"]["formation"]  # type: ignore[index]
+    assert set(formation) == {
+        "converge_time_s", "along_track_rms_m", "along_track_max_m", "min_separation_m",
+    }  # fmt: skip
+    for name in ("track", "formation_error", "heading_error", "speed_error"):
+        assert (tmp_path / "out" / f"{name}.png").stat().st_size > 10_000
