@@ -317,3 +317,23 @@ def test_fence_current_in_process_stops_short_and_keeps_station() -> None:
     assert float(np.ptp(tr.x_m[last])) < 5.0 and float(np.ptp(tr.y_m[last])) < 5.0
     assert [e["layer"] for e in result.fence_events] == ["margin"]  # entered once, held
     assert boat["peak_thrust_n"] <= 20.0 + 1e-9 and boat["peak_torque_nm"] <= 20.0 + 1e-9
+
+
+def test_paper_field_in_process_forms_up_inside_the_fence() -> None:
+    """The Froude-scaled field trial (METHOD 6.1, 9 (d)) with the scaled recommended gains, in
+    process (true state): the issue's rig thresholds hold with room, and the fence is never
+    approached (its margin band starts 100 m in)."""
+    from hil.scenario import resolve
+    from hil.sim import metrics_for, run
+
+    (r,) = resolve(ROOT / "config" / "scenarios" / "paper-field.yaml", "recommended")
+    m = metrics_for(r, run(r))
+    f = m["formation"]  # type: ignore[index]
+    assert f["converge_time_s"] is not None and f["converge_time_s"] <= 300.0
+    assert f["along_track_rms_m"] <= 1.3
+    for boat, b in m["boats"].items():  # type: ignore[attr-defined]
+        assert b["cross_track_rms_m"] <= 1.0, boat
+        assert b["heading_err_rms_deg"] <= 1.5, boat
+        assert b["speed_err_rms_mps"] <= 0.25 * 0.514444, boat  # 0.25 kn
+        assert b["fence_breaches"] == 0 and b["fence_min_margin_m"] > 100.0, boat
+        assert b["peak_thrust_n"] <= 5750.0 + 1e-6 and b["peak_torque_nm"] <= 38000.0 + 1e-6
