@@ -206,10 +206,13 @@ class EstimatorConfig:
     max_heading_age_s: float = num(default=1.0, gt=0.0, unit="s")
     max_gyro_age_s: float = num(default=1.0, gt=0.0, unit="s")
     # A gyro sample older than this (lost ATTITUDE frames) is no longer held: the yaw rate is
-    # propagated with the model, r_dot = F_r(u, v_b, r) + g_r T_r (METHOD 2.4), until the next
-    # sample. On this directionally unstable hull a held rate let a 0.2 s telemetry gap at 3 m/s
-    # grow into a spin (hil-straight fault-corrupt-bytes). 0 = always hold.
+    # propagated with the model, r_dot = F_r(u, v_b, r) + g_r T_r (METHOD 2.4), for at most
+    # `gyro_gap_model_max_s`, then held. On this directionally unstable hull a held rate let a
+    # 0.2 s telemetry gap at 3 m/s grow into a spin (hil-straight fault-corrupt-bytes: 3 of 6
+    # runs without it). The cap: at 10 kn the yaw is open-loop unstable (+7.5 1/s) and a long
+    # propagation runs away. 0 = always hold.
     gyro_gap_model_s: float = num(default=0.08, min=0.0, max=1.0, unit="s")
+    gyro_gap_model_max_s: float = num(default=0.2, min=0.0, max=1.0, unit="s")
     max_position_sigma_m: float = num(default=3.0, gt=0.0, unit="m")
     max_heading_sigma_deg: float = num(default=5.0, gt=0.0, unit="deg")
     # Prediction step: longer intervals are split; a gap above max_gap_s resets.
@@ -446,7 +449,7 @@ class StateEstimator:
                     omega is not None
                     and gap_s > 0.0
                     and self._t_gyro is not None
-                    and t_step - self._t_gyro >= gap_s
+                    and gap_s <= t_step - self._t_gyro < gap_s + self.cfg.gyro_gap_model_max_s
                 ):
                     T_r = 0.5 * (T_r0 + self._T_r_act)
                     omega += h * (self.vessel.F_r(u, vb, r) + self.vessel.g_r * T_r)

@@ -19,6 +19,7 @@ import pytest
 from hil.metrics import formation_errors
 from hil.rig import load_truth, run_variant, trace_from_truth, xi_from_truth
 from hil.scenario import resolve
+from hil.serve import with_speed
 from onboard.records import read_rows
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,8 +28,13 @@ FORMATION = ROOT / "config" / "scenarios" / "paper-formation.yaml"
 pytestmark = pytest.mark.rig
 
 
+# CI runs the five boats at 3x, not the scenario's 4x: on this 2-core machine the extra
+# headroom keeps telemetry delays (wall time, multiplied into simulated time) short.
+RIG_SPEED = 3.0
+
+
 def _rig(tmp_path_factory: pytest.TempPathFactory, name: str) -> tuple[Path, dict[str, Any]]:
-    r = resolve(FORMATION, name)[0]
+    r = with_speed(resolve(FORMATION, name)[0], RIG_SPEED)
     out = tmp_path_factory.mktemp(name)
     return out, run_variant(r, out, progress=None)
 
@@ -138,8 +144,8 @@ def test_killed_boats_records_before_the_kill_are_intact(
     assert len(runs) == 2  # the killed run and the restarted one
     header, rows = read_rows(runs[0] / "state.csv")
     times = [float(r[0]) for r in rows]
-    # At most one wall second lost: at the rig's 4x that is 4 simulated seconds.
-    assert times[0] < 5.0 and times[-1] >= 300.0 - 4.0 * 1.0, (times[0], times[-1])
+    # At most one wall second lost: RIG_SPEED simulated seconds.
+    assert times[0] < 5.0 and times[-1] >= 300.0 - RIG_SPEED * 1.0, (times[0], times[-1])
     assert all(b > a for a, b in itertools.pairwise(times))  # whole, in order
     assert all(len(r) == len(header) for r in rows)
     # The restarted run resumed the mission: engaged on its path again.
