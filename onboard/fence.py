@@ -147,8 +147,7 @@ class Polygon:
         self.len2 = np.maximum(self.dx**2 + self.dy**2, 1e-300)
         self.lo = pts.min(axis=0)
         self.hi = pts.max(axis=0)
-        # For the crossing test: x_cross > x  <=>  px dy < py dx when dy > 0 (flipped if dy < 0).
-        self._dy_safe = self.dy
+        # Crossing test: x_cross > x  <=>  px dy < py dx when dy > 0 (flipped if dy < 0).
         self._up = self.dy > 0.0
 
     @property
@@ -176,7 +175,7 @@ class Polygon:
         d = math.sqrt(float(np.min(ex * ex + ey * ey)))
         # Crossing count of a ray towards +x: edges straddling y whose crossing is right of x.
         straddle = (self.ay > y) != (self.by > y)
-        cross = px * self._dy_safe < py * self.dx  # sign test, no division
+        cross = px * self.dy < py * self.dx  # sign test, no division
         inside = int(np.count_nonzero(straddle & (cross == self._up))) % 2 == 1
         return d if inside else -d
 

@@ -78,6 +78,7 @@ class Coordinator:
         self.listens = spec.listens_to()
         self._seq = 0
         self._w_ref: float | None = None
+        self._last: tuple[tuple[float, float, float, float], AlongTrack] | None = None
         self._live: frozenset[str] = frozenset()
         self._split = False
         self._fallback = False
@@ -88,9 +89,15 @@ class Coordinator:
         self.peer_ages_s: list[float] = []
 
     def progress(self, nav: NavState) -> AlongTrack:
+        """s and s_dot of this boat; the tick's update and its published sample share one
+        projection (the same navigation state is not projected twice)."""
+        key = (nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps)
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
         w0 = self._w_ref if self._w_ref is not None else self.reference.nearest(nav.x_m, nav.y_m)
         at = along_track(self.reference, nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, w0)
         self._w_ref = at.w
+        self._last = (key, at)
         return at
 
     def update(self, t_fleet_s: float, nav: NavState, u_d_mps: float) -> CoordinatorOutput:
