@@ -3,11 +3,16 @@
 A scenario file is YAML with a base configuration and a `variants` mapping; each variant overrides
 only the keys it names (deep merge). Paths inside the file (the vessel files) are relative to the
 file. Every error names the file, the key and the reason (onboard.schema.ConfigError).
+
+`extends: other.yaml` starts from another scenario file (relative to this one): this file's keys
+are deep-merged over it, its vessel paths stay relative to the file that named them, and a
+`variants` mapping here replaces the other file's variants (otherwise they are inherited).
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -137,14 +142,44 @@ def _load_vessel(scenario_file: Path, rel: str, key: str) -> VesselParams:
     return build(VesselParams, load_yaml_file(path), str(path))
 
 
-def load_scenario(path: str | Path) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+_MAX_EXTENDS_DEPTH = 8
+
+
+def load_scenario(
+    path: str | Path, _depth: int = 0
+) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
     """Read a scenario file: (base mapping, {variant name: override mapping})."""
     file = Path(path)
     data = load_yaml_file(file)
-    variants = data.pop("variants", None) or {}
-    if not isinstance(variants, dict) or not all(isinstance(v, dict) for v in variants.values()):
+    parent = data.pop("extends", None)
+    variants = data.pop("variants", None)
+    if variants is not None and (
+        not isinstance(variants, dict) or not all(isinstance(v, dict) for v in variants.values())
+    ):
         raise ConfigError(str(file), "variants", "must map variant names to mappings")
-    return data, {str(k): v for k, v in variants.items()}
+    if parent is not None:
+        if not isinstance(parent, str) or not parent:
+            raise ConfigError(str(file), "extends", "must name a scenario file")
+        if _depth >= _MAX_EXTENDS_DEPTH:
+            raise ConfigError(str(file), "extends", f"nested more than {_MAX_EXTENDS_DEPTH} deep")
+        parent_file = file.parent / parent
+        if not parent_file.is_file():
+            raise ConfigError(str(file), "extends", f"no such file: {parent_file}")
+        base, base_variants = load_scenario(parent_file, _depth + 1)
+        _anchor_vessel_paths(base, parent_file.parent, file.parent)
+        data = deep_merge(base, data)
+        if variants is None:
+            variants = base_variants
+    return data, {str(k): v for k, v in (variants or {}).items()}
+
+
+def _anchor_vessel_paths(mapping: dict[str, Any], from_dir: Path, to_dir: Path) -> None:
+    """Re-express a parent file's relative vessel paths relative to the extending file."""
+    plant = mapping.get("plant")
+    for holder in (mapping, plant if isinstance(plant, dict) else {}):
+        value = holder.get("vessel")
+        if isinstance(value, str) and not Path(value).is_absolute():
+            holder["vessel"] = os.path.relpath(from_dir / value, to_dir)
 
 
 def resolve(path: str | Path, variant: str | None) -> list[ResolvedScenario]:

@@ -132,3 +132,37 @@ def test_cli_reports_config_error_in_one_line(tmp_path: Path) -> None:
     assert len(lines) == 1
     assert str(path) in lines[0] and "path.waypoints" in lines[0]
     assert not (tmp_path / "out").exists()  # nothing ran, nothing written
+
+
+def test_extends_merges_over_the_parent_and_keeps_its_vessel_path(tmp_path: Path) -> None:
+    """`extends`: the parent's keys, this file's over them, vessel paths still found."""
+    child = tmp_path / "sub" / "child.yaml"
+    child.parent.mkdir()
+    child.write_text(
+        yaml.safe_dump({"extends": str(STRAIGHT), "name": "child", "duration_s": 42.0})
+    )
+    runs = resolve(child, None)
+    parent_runs = resolve(STRAIGHT, None)
+    assert [r.variant for r in runs] == [r.variant for r in parent_runs]  # variants inherited
+    assert all(r.config.name == "child" and r.config.duration_s == 42.0 for r in runs)
+    assert runs[0].vessel == parent_runs[0].vessel  # the parent's relative vessel path
+    assert runs[0].config.path == parent_runs[0].config.path
+
+    child.write_text(yaml.safe_dump({"extends": str(STRAIGHT), "variants": {"only": {}}}))
+    assert [r.variant for r in resolve(child, None)] == ["only"]  # replaced, not merged
+
+
+def test_extends_errors_name_the_key(tmp_path: Path) -> None:
+    missing = _write(tmp_path, "a.yaml", {"extends": "nowhere.yaml"})
+    err = _error(missing)
+    assert err.key == "extends" and "no such file" in err.reason
+    loop = _write(tmp_path, "b.yaml", {"extends": "b.yaml"})
+    assert "nested" in _error(loop).reason
+    assert _error(_write(tmp_path, "c.yaml", {"extends": 3})).key == "extends"
+
+
+def test_paper_field_fence_extends_paper_field() -> None:
+    (fenced,) = resolve(ROOT / "config" / "scenarios" / "paper-field-fence.yaml", None)
+    (field,) = resolve(ROOT / "config" / "scenarios" / "paper-field.yaml", "recommended")
+    assert fenced.config.autopilot == field.config.autopilot and fenced.vessel == field.vessel
+    assert fenced.config.fence is not None and fenced.config.fence.path_outside == "warn"

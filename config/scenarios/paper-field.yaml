@@ -3,8 +3,8 @@
 # south-easterly wind, the electronic fence a rectangle with 500 m to spare. The hull is the
 # Table 1 model Froude-scaled to 8.28 m (config/vessels/field-boat.yaml), its thrust limits and
 # the recommended gains scaled the same way (forces ^3, moments ^4, times and rates ^0.5).
-#   usv-hil sim config/scenarios/paper-field.yaml --out out/paper-field
-# In process (true state, no sensor noise) so far; the rig runs of issue #5 are still to come.
+#   usv-hil sim config/scenarios/paper-field.yaml --out out/paper-field      (in process)
+#   usv-hil rig config/scenarios/paper-field.yaml --out out/rig-paper-field  (real processes)
 name: paper-field
 description: Three field boats at 15 kn in a SE wind, inside the electronic fence
 vessel: ../vessels/field-boat.yaml
@@ -66,10 +66,19 @@ hil:
               max_yaw_moment_nm: 38000}
   thrust_lag_s: 0.4
   seed: 3
-  # Field GNSS (issue #5): white 1.0 m plus Gauss-Markov 0.5 m. The estimator's tuning for it
-  # (`onboard: estimator:`) and the rig runs are not done yet.
+  # Field GNSS (issue #5): white 1.0 m plus Gauss-Markov 0.5 m.
   sensors:
     gnss: {pos_noise_m: 1.0, gm_sigma_m: 0.5, eph_m: 1.5}
+
+# Each usv-onboard's estimator (METHOD 7.1), tuned for the field: the GNSS noise above, and a
+# surge model that is not trusted. The windage is not in the vessel model, so at 15 kn into the
+# wind's 2.6 m/s head component the hull is ~1 m/s slower than the model says for its thrust.
+# On a straight leg GNSS cannot tell that from a head current; with the default surge random
+# walk (0.02) the filter read it as a 1.0 m/s current and the boats ran at 13 kn (true speed
+# error RMS 0.92-1.00 m/s). With 0.3 the surge speed follows the GNSS velocity instead: 0.08-0.09
+# m/s. The price: a true head current on a straight leg is read as a slow hull (README).
+onboard:
+  estimator: {gnss_pos_sigma_m: 1.0, gnss_gm_sigma_m: 0.5, surge_process: 0.3}
 
 variants:
   recommended: {}
