@@ -5,6 +5,12 @@ with a large length in garbage swallows the good frames behind it (measured on t
 1 % byte errors and garbage bursts, runs of lost telemetry long enough to trip the 1 s link-loss
 failsafe). Rescanning from the next byte loses only the damaged frame. CRC and CRC_EXTRA are
 checked by pymavlink's decoder; UNKNOWN message ids are dropped (nothing to check them by).
+
+The header is judged before the frame's claimed length is awaited: a start byte whose message id
+is not in the dialect, or whose length exceeds that message's full payload, is rejected at once.
+Without that, a stray start byte claiming 255 bytes held every good frame behind it until 267
+bytes had arrived: on the bench with 1 % byte errors, commands and gyro samples reached the other
+side up to 0.3 s late, long enough for this yaw-unstable hull to spin up to 8 deg/s.
 """
 
 from __future__ import annotations
@@ -15,6 +21,17 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 MAX_BUFFER_BYTES = 65536
+_V2_HEADER_BYTES = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
+_V1_HEADER_BYTES = 6  # magic, len, seq, sysid, compid, msgid
+# Largest payload per message id: every field, extensions included (v2 trims only trailing zeros).
+_MAX_PAYLOAD_BYTES: dict[int, int] = {
+    msgid: int(cls.unpacker.size) for msgid, cls in mavlink2.mavlink_map.items()
+}
+
+
+def _header_plausible(msgid: int, payload_len: int) -> bool:
+    max_len = _MAX_PAYLOAD_BYTES.get(msgid)
+    return max_len is not None and payload_len <= max_len
 
 
 class FrameScanner:
@@ -45,18 +62,25 @@ class FrameScanner:
                     self._count("rx_garbage_bytes", j - i)
                 i = j
                 if buf[i] == 0xFD:
-                    if n - i < 3:
+                    if n - i < _V2_HEADER_BYTES:
                         return
                     incompat = buf[i + 2]
-                    if incompat & ~mavlink2.MAVLINK_IFLAG_SIGNED:
+                    msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+                    if incompat & ~mavlink2.MAVLINK_IFLAG_SIGNED or not _header_plausible(
+                        msgid, buf[i + 1]
+                    ):
                         self._count("rx_bad_frame", 1)
                         i += 1
                         continue
                     signed = incompat & mavlink2.MAVLINK_IFLAG_SIGNED
                     total = 12 + buf[i + 1] + (13 if signed else 0)
                 else:
-                    if n - i < 2:
+                    if n - i < _V1_HEADER_BYTES:
                         return
+                    if not _header_plausible(buf[i + 5], buf[i + 1]):
+                        self._count("rx_bad_frame", 1)
+                        i += 1
+                        continue
                     total = 8 + buf[i + 1]
                 if n - i < total:
                     return

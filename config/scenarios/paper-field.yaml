@@ -8,7 +8,7 @@
 name: paper-field
 description: Three field boats at 15 kn in a SE wind, inside the electronic fence
 vessel: ../vessels/field-boat.yaml
-duration_s: 700                     # the formation covers 5 km at 7.7 m/s
+duration_s: 780                     # every boat past 5 km along the path (rig: usv1 4.67 km at 700 s)
 stop_at_path_end: true
 control_rate_hz: 20
 plant_rate_hz: 100
