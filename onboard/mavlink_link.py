@@ -94,7 +94,10 @@ def _default_rates() -> Mapping[str, float]:
     return MappingProxyType(
         {
             "GLOBAL_POSITION_INT": 10.0,
-            "ATTITUDE": 20.0,
+            # Twice the 20 Hz loop: one lost frame still leaves a gyro sample in the tick. At
+            # 20 Hz a lossy link (1 % byte errors lose a third of these 40-byte frames) left
+            # gyro gaps the yaw-unstable hull turned into heading oscillations (README).
+            "ATTITUDE": 40.0,
             "GPS_RAW_INT": 5.0,
             "SYS_STATUS": 1.0,
             "SERVO_OUTPUT_RAW": 2.0,

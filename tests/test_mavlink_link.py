@@ -156,15 +156,15 @@ def test_link_sees_heartbeats_and_requests_rates(rig_factory: Any) -> None:
     rig.until(lambda: rig.link.fc_alive(rig.t) and not rig.link.rates_pending, 5.0)
     assert set(rig.link.rate_results.values()) == {mavlink2.MAV_RESULT_ACCEPTED}
     assert len(rig.link.rate_results) == 5
-    assert rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.05)
+    assert rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.025)
     assert rig.emu.stream_interval_s("GLOBAL_POSITION_INT") == pytest.approx(0.1)
     assert rig.emu.stream_interval_s("GPS_RAW_INT") == pytest.approx(0.2)
     hb = rig.link.last_fc_heartbeat
     assert hb is not None and hb.type == mavlink2.MAV_TYPE_SURFACE_BOAT and hb.armed
-    # Streams now run at the requested rates: ~20 ATTITUDE per simulated second.
+    # Streams now run at the requested rates: ~40 ATTITUDE per simulated second.
     before = len(rig.of(Attitude))
     rig.run(2.0)
-    assert 38 <= len(rig.of(Attitude)) - before <= 42
+    assert 78 <= len(rig.of(Attitude)) - before <= 82
     assert not rig.link.fc_alive(rig.t + rig.link.cfg.heartbeat_timeout_s + 0.5)
 
 
@@ -256,7 +256,7 @@ def test_fc_reboot_makes_the_link_ask_for_its_rates_again(rig_factory: Any) -> N
     rig.until(lambda: not rig.link.fc_alive(rig.t), rig.link.cfg.heartbeat_timeout_s + 1.0)
     assert rig.emu.stream_interval_s("ATTITUDE") == 1.0
     rig.emu.muted = False
-    rig.until(lambda: rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.05), 5.0)
+    rig.until(lambda: rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.025), 5.0)
     assert rig.link.counters["fc_connected"] == 2
 
 
@@ -265,7 +265,7 @@ def test_fc_reboot_without_heartbeat_timeout_is_detected(rig_factory: Any) -> No
     rig.until(lambda: not rig.link.rates_pending and rig.link.fc_alive(rig.t), 5.0)
     rig.run(3.0)  # time_boot_ms is now ~3 s
     rig.emu.reboot(rig.t)  # instant reboot: the heartbeat never times out
-    rig.until(lambda: rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.05), 3.0)
+    rig.until(lambda: rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.025), 3.0)
     assert rig.link.counters["fc_reboot_detected"] == 1
 
 
@@ -294,7 +294,7 @@ def test_one_percent_corruption_both_ways(rig_factory: Any) -> None:
     assert survived > 0.5, (got, sent)
     # Lost requests are retried until acknowledged, and the boat is still being driven.
     rig.until(lambda: not rig.link.rates_pending, 10.0)
-    assert rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.05)
+    assert rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.025)
     assert rig.emu.outputs(rig.t).throttle == pytest.approx(0.4, abs=0.011)
     overrides = rig.emu.counters.get("rx_RC_CHANNELS_OVERRIDE", 0)
     assert overrides > 0.5 * rig.link.counters["tx_commands"]
@@ -310,7 +310,7 @@ def test_link_survives_an_emulator_restart_on_the_same_path(rig_factory: Any) ->
     assert not rig.link.fc_alive(rig.t)
     rig.transport = PtyTransport(rig.path)  # restarted: a new pty behind the same symlink
     rig.emu = FlightControllerEmulator(EmulatorConfig(), boot_time_s=rig.t)
-    rig.until(lambda: rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.05), 5.0)
+    rig.until(lambda: rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.025), 5.0)
     assert rig.link.counters["reconnects"] >= 1 and rig.link.counters["fc_connected"] == 2
     assert "internal_error" not in rig.link.counters
 

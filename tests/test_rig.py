@@ -150,15 +150,9 @@ def test_fault_corrupt_bytes_no_crash_and_still_tracks(
     assert doc["serve"]["boats"]["usv1"]["corruptions_injected"] > 0
     assert doc["serve"]["boats"]["usv1"]["garbage_bytes_injected"] > 0
     assert doc["exit_codes"]["usv1"] == 0  # no crash, clean exit
-    assert m["cross_track_rms_m"] <= 0.35  # measured 0.10-0.21 m in every run today
+    assert m["cross_track_rms_m"] <= 0.35  # measured 0.16 m on this seed (README)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue #3 open: with 1 % byte errors, 9 runs (session 2): settle 62-68 s, "
-    "cross-track RMS 0.12-0.22 m, speed RMS 0.041-0.048 m/s, no spin; heading RMS 0.77-1.11 deg "
-    "against 1 deg, over it in 2 of 9 (lost commands leave the FC holding the previous one)",
-)
 def test_fault_corrupt_bytes_meets_noisy_thresholds(
     corrupt: tuple[ResolvedScenario, Path, dict[str, Any]],
 ) -> None:
