@@ -166,7 +166,8 @@ def load_scenario(
         if not parent_file.is_file():
             raise ConfigError(str(file), "extends", f"no such file: {parent_file}")
         base, base_variants = load_scenario(parent_file, _depth + 1)
-        _anchor_vessel_paths(base, parent_file.parent, file.parent)
+        for mapping in (base, *base_variants.values()):
+            _anchor_vessel_paths(mapping, parent_file.parent, file.parent)
         data = deep_merge(base, data)
         if variants is None:
             variants = base_variants

@@ -152,6 +152,15 @@ def test_extends_merges_over_the_parent_and_keeps_its_vessel_path(tmp_path: Path
     assert [r.variant for r in resolve(child, None)] == ["only"]  # replaced, not merged
 
 
+def test_extends_anchors_the_parents_variant_vessel_paths(tmp_path: Path) -> None:
+    parent = _scenario(tmp_path, variants={"other-plant": {"plant": {"vessel": "vessel.yaml"}}})
+    child = tmp_path / "sub" / "child.yaml"
+    child.parent.mkdir()
+    child.write_text(yaml.safe_dump({"extends": f"../{parent.name}"}))
+    (run,) = resolve(child, "other-plant")
+    assert run.plant == resolve(parent, "other-plant")[0].plant
+
+
 def test_extends_errors_name_the_key(tmp_path: Path) -> None:
     missing = _write(tmp_path, "a.yaml", {"extends": "nowhere.yaml"})
     err = _error(missing)
