@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(check_report(ship)))
         return 0
 
-    from onboard.service import install_signal_handlers, run
+    from onboard.service import ignore_late_signals, install_signal_handlers, run
 
     stop = threading.Event()
     install_signal_handlers(stop)
@@ -112,7 +112,9 @@ def main(argv: list[str] | None = None) -> int:
         if ship.config.clock.source == "rig"
         else MonotonicClock()
     )
-    return run(ship, clock, stop)
+    code = run(ship, clock, stop)
+    ignore_late_signals()
+    return code
 
 
 if __name__ == "__main__":

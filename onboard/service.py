@@ -693,3 +693,14 @@ def install_signal_handlers(stop: threading.Event) -> None:
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
+
+
+def ignore_late_signals() -> None:
+    """After `run` returns (neutral sent, link and records closed), ignore SIGTERM and SIGINT.
+
+    Python restores the default action while the interpreter shuts down, so a stop request that
+    raced our own exit (the rig's SIGTERM when its clock ends, systemd's on `stop`) killed a
+    cleanly finished process with -15: 2 of 20 runs of tests/test_rig.py. Nothing is left to do.
+    """
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)

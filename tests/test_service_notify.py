@@ -23,6 +23,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import pytest
 import yaml
 
 from hil.rig import ship_file_for
@@ -190,3 +191,21 @@ def test_ready_status_watchdog_stall_and_clean_stop(tmp_path: Path) -> None:
     assert rows[-1][2] == "stopping"  # the last row is the neutral-thrust shutdown state
     assert (run_dir / "mavlink.tlog").stat().st_size > 0
     assert "stopped: overruns" in (run_dir / "onboard.log").read_text()
+
+
+def test_a_stop_request_racing_a_finished_run_leaves_exit_0(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Once `run` has returned, SIGTERM and SIGINT are ignored through interpreter shutdown."""
+    import onboard.cli
+    import onboard.service
+
+    monkeypatch.setattr(onboard.service, "run", lambda *_args: 0)
+    saved = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        assert onboard.cli.main(["--config", str(ROOT / "config" / "single-boat.yaml")]) == 0
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
