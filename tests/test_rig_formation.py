@@ -28,9 +28,11 @@ FORMATION = ROOT / "config" / "scenarios" / "paper-formation.yaml"
 pytestmark = pytest.mark.rig
 
 
-# CI runs the five boats at 3x, not the scenario's 4x: on this 2-core machine the extra
-# headroom keeps telemetry delays (wall time, multiplied into simulated time) short.
-RIG_SPEED = 3.0
+# CI runs the five boats at 2x, not the scenario's 4x: on this 2-core machine the headroom keeps
+# telemetry delays (wall time, multiplied into simulated time) short. At 4x the fault run failed
+# its recovery checks 1 time in 4 (session 2); at 3x, once ATTITUDE went to 40 Hz, 1 in 2 today
+# (the restarted and the resumed boats still 4 m and 20 m out at the next fault).
+RIG_SPEED = 2.0
 
 
 def _rig(tmp_path_factory: pytest.TempPathFactory, name: str) -> tuple[Path, dict[str, Any]]:
