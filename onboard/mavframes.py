@@ -29,9 +29,12 @@ _MAX_PAYLOAD_BYTES: dict[int, int] = {
 }
 
 
-def _header_plausible(msgid: int, payload_len: int) -> bool:
+def _header_problem(msgid: int, payload_len: int) -> str | None:
+    """The counter a header is rejected under, or None when its frame is worth awaiting."""
     max_len = _MAX_PAYLOAD_BYTES.get(msgid)
-    return max_len is not None and payload_len <= max_len
+    if max_len is None:
+        return "rx_unknown"  # no CRC_EXTRA to check it by: do not trust its length
+    return "rx_bad_frame" if payload_len > max_len else None
 
 
 class FrameScanner:
@@ -65,23 +68,24 @@ class FrameScanner:
                     if n - i < _V2_HEADER_BYTES:
                         return
                     incompat = buf[i + 2]
-                    msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
-                    if incompat & ~mavlink2.MAVLINK_IFLAG_SIGNED or not _header_plausible(
-                        msgid, buf[i + 1]
-                    ):
-                        self._count("rx_bad_frame", 1)
-                        i += 1
-                        continue
                     signed = incompat & mavlink2.MAVLINK_IFLAG_SIGNED
+                    problem = (
+                        "rx_bad_frame"
+                        if incompat & ~mavlink2.MAVLINK_IFLAG_SIGNED
+                        else _header_problem(
+                            buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16, buf[i + 1]
+                        )
+                    )
                     total = 12 + buf[i + 1] + (13 if signed else 0)
                 else:
                     if n - i < _V1_HEADER_BYTES:
                         return
-                    if not _header_plausible(buf[i + 5], buf[i + 1]):
-                        self._count("rx_bad_frame", 1)
-                        i += 1
-                        continue
+                    problem = _header_problem(buf[i + 5], buf[i + 1])
                     total = 8 + buf[i + 1]
+                if problem is not None:
+                    self._count(problem, 1)
+                    i += 1
+                    continue
                 if n - i < total:
                     return
                 try:
@@ -89,10 +93,6 @@ class FrameScanner:
                 except Exception:
                     self._count("rx_bad_frame", 1)
                     i += 1
-                    continue
-                if isinstance(msg, mavlink2.MAVLink_unknown):
-                    self._count("rx_unknown", 1)
-                    i += 1  # no CRC_EXTRA to check it by: do not trust its length
                     continue
                 i += total
                 self._count("rx_frames", 1)
