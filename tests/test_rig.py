@@ -95,6 +95,32 @@ def test_noisy_meets_thresholds(noisy: tuple[ResolvedScenario, Path, dict[str, A
     assert doc["exit_codes"]["usv1"] == 0  # SIGTERM at the end: neutral, close, exit 0
 
 
+# The rest of the scenario file, with `-m full`: (settle [s], xte RMS [m], heading RMS [deg],
+# speed RMS [m/s]) per issue #3. The lag variants change the emulator's lag, not the controller.
+FULL_VARIANT_THRESHOLDS = {
+    "noisy-lag-0.10": (90.0, 0.35, 1.0, 0.1),
+    "noisy-lag-0.20": (90.0, 0.35, 1.0, 0.1),
+    # Relative speed is not observable from GNSS on a straight line (METHOD 7.1).
+    "noisy-mismatch": (90.0, 0.4, 1.0, 0.35),
+}
+
+
+@pytest.mark.full
+@pytest.mark.parametrize("name", sorted(FULL_VARIANT_THRESHOLDS))
+def test_rest_of_the_scenario_file_meets_its_thresholds(
+    tmp_path_factory: pytest.TempPathFactory, name: str
+) -> None:
+    settle_s, xte_m, heading_deg, speed_mps = FULL_VARIANT_THRESHOLDS[name]
+    _, _, doc = _rig(tmp_path_factory, name)
+    m = doc["boats"]["usv1"]
+    assert m["settle_time_s"] is not None and m["settle_time_s"] <= settle_s, m
+    assert m["cross_track_rms_m"] <= xte_m, m
+    assert m["heading_err_rms_deg"] <= heading_deg, m
+    assert m["speed_err_rms_mps"] <= speed_mps, m
+    assert m["peak_thrust_n"] <= 20.0 + 1e-9 and m["peak_torque_nm"] <= 20.0 + 1e-9, m
+    assert doc["exit_codes"]["usv1"] == 0
+
+
 def test_tlog_holds_the_overrides_sent(
     noisy: tuple[ResolvedScenario, Path, dict[str, Any]],
 ) -> None:
