@@ -124,7 +124,8 @@ def realtime_run(rate_hz: float, work: Path, records: bool = True) -> dict[str, 
             onboard.send_signal(signal.SIGTERM)
             onboard.wait(10.0)
     finally:
-        for p in procs:
+        # Readers first: the emulator closing its ptys under them would make them raise.
+        for p in reversed(procs):
             if p.poll() is None:
                 p.terminate()
                 p.wait(10.0)
