@@ -105,7 +105,11 @@ class Autopilot:
             self.beta_hat = 0.0
         self.psi_r = nav.psi_rad
         self.r_r = nav.r_rad_s
-        self.u_ref = nav.u_mps
+        # Bumpless from the measured surge speed, but never from sternway: a boat found spinning
+        # or drifting astern (a restarted process takes over a hull that spun out under Rover's
+        # held override) would otherwise be driven astern while the limiter ramps u_ref up
+        # through zero. Path following and the formation never ask for a negative speed.
+        self.u_ref = max(nav.u_mps, 0.0)
         # The model-based feed-forward starts from rest; the filtered one from the measurement.
         self.v_b_ff = nav.v_b_mps if self.cfg.guidance.sideslip_feedforward == "measured" else 0.0
         self.T_u_hat = self.T_r_hat = 0.0

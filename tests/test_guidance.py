@@ -671,3 +671,23 @@ def test_speed_envelope_ignores_yaw_rate_noise_when_filtered(
         out = pilot.tick(nav_at(StraightPath((0.0, 0.0), (5000.0, 0.0)), 10.0 + 5 * k * 0.05,
                                 0.0, u=u_d, r=0.08), 0.05 * k, u_d)  # fmt: skip
     assert out.u_cmd_mps < 0.8 * u_d, out.u_cmd_mps
+
+
+@pytest.mark.parametrize(("u_measured", "u_ref_start"), [(-3.1, 0.0), (0.0, 0.0), (4.0, 4.0)])
+def test_engaging_starts_the_speed_reference_from_the_forward_speed_only(
+    u_measured: float, u_ref_start: float
+) -> None:
+    """Re-engaging a boat that moves astern (in the rig, a restarted usv-onboard took over a hull
+    that had spun out and read u = -3.1 m/s) must not start the rate-limited u_ref there: from
+    -3.1 m/s at 0.5 m/s^2 it commanded full reverse thrust for 4.5 s. A boat moving ahead still
+    gets a bumpless start from its measured speed."""
+    ctl = ControlConfig(limits=LimitsConfig(max_surge_force_n=30.0, max_yaw_moment_nm=40.0))
+    path = StraightPath((0.0, 0.0), (5000.0, 0.0))
+    pilot = Autopilot(vessel(), path, AutopilotConfig(control=ctl))
+    out = pilot.tick(nav_at(path, 100.0, 0.0, u=u_measured), 0.0, 5.144)
+    assert out.u_ref_mps == pytest.approx(u_ref_start)
+    if u_measured < 0.0:
+        assert out.surge_force_n > 0.0  # braking the sternway, not driving it
+    for k in range(1, 41):  # 2 s, the boat still moving as measured: u_ref only rises from there
+        out = pilot.tick(nav_at(path, 100.0, 0.0, u=u_measured), 0.05 * k, 5.144)
+        assert out.u_ref_mps >= u_ref_start
