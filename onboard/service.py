@@ -20,6 +20,7 @@ import os
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
@@ -82,29 +83,39 @@ RECORD_COLUMNS = (
 class FcTimeMap:
     """The flight controller's time_boot_ms on the loop clock.
 
-    offset = loop time - boot time, taken as the smallest value seen (a message is never
-    received before it was sent; transport delay only adds), allowed to creep up by 200 ppm
-    for clock drift, and reset when the flight controller reboots (boot time goes back).
+    offset = loop time - boot time, taken as the smallest value seen over the last
+    `WINDOW_S` of loop time (a message is never received before it was sent; transport delay
+    only adds), and restarted when the flight controller reboots (boot time goes back). The
+    window lets clock drift through, and forgets a receive time that was stamped too early:
+    with an all-time minimum one such stamp (a process stalled between reading its clock and
+    reading the link) shifted every later message by the stall, and past the estimator's
+    max_sample_age_s for good.
     """
 
-    DRIFT_ALLOWANCE = 2e-4
+    WINDOW_S = 5.0
+    _BLOCK_S = 1.0  # the window is kept as the minimum of each block of this length
 
     def __init__(self) -> None:
-        self._offset_s: float | None = None
+        self._blocks: deque[tuple[int, float]] = deque()  # (block index, minimum offset)
         self._last_boot_ms = 0
-        self._last_now_s = 0.0
 
-    def to_loop(self, time_boot_ms: int, now_s: float) -> float:
+    def to_loop(self, time_boot_ms: int, rx_s: float) -> float:
+        """Loop time at which the FC sent a message stamped time_boot_ms and read at rx_s."""
         boot_s = time_boot_ms / 1000.0
-        candidate = now_s - boot_s
-        if self._offset_s is None or time_boot_ms + 1000 < self._last_boot_ms:
-            self._offset_s = candidate
-        else:
-            creep = self.DRIFT_ALLOWANCE * max(now_s - self._last_now_s, 0.0)
-            self._offset_s = min(self._offset_s + creep, candidate)
+        candidate = rx_s - boot_s
+        if time_boot_ms + 1000 < self._last_boot_ms:
+            self._blocks.clear()  # rebooted: the old offset means nothing
         self._last_boot_ms = time_boot_ms
-        self._last_now_s = now_s
-        return min(boot_s + self._offset_s, now_s)
+        block = math.floor(rx_s / self._BLOCK_S)
+        if self._blocks and self._blocks[-1][0] == block:
+            self._blocks[-1] = (block, min(self._blocks[-1][1], candidate))
+        else:
+            self._blocks.append((block, candidate))
+        oldest = block - math.ceil(self.WINDOW_S / self._BLOCK_S)
+        while self._blocks[0][0] < oldest:
+            self._blocks.popleft()
+        offset = min(b[1] for b in self._blocks)
+        return min(boot_s + offset, rx_s)
 
 
 class Onboard:
@@ -117,8 +128,11 @@ class Onboard:
         fleet_time_s: Callable[[], float],
         recorder: CsvRecord | None = None,
         fleet: FleetAgent | None = None,
+        loop_time_s: Callable[[], float] | None = None,
     ) -> None:
         self.ship = ship
+        # The loop clock, read when the link has been read (None: the tick's time stands in).
+        self.loop_time_s = loop_time_s
         cfg = ship.config
         self.cfg = cfg
         self.link = link
@@ -181,6 +195,10 @@ class Onboard:
         """
         msgs = self.link.poll(now_s)
         self._read_done = time.perf_counter()
+        # When the messages were read: the clock after the poll, never the tick's own time,
+        # which a stall between reading the clock and reading the link (SIGSTOP, swap, the
+        # scheduler) leaves older than messages sent meanwhile.
+        rx_s = max(self.loop_time_s(), now_s) if self.loop_time_s is not None else now_s
         if msgs:
             self._last_rx_s = now_s
         # A frame can arrive a tick late (a damaged length byte holds the scanner until it is
@@ -190,7 +208,8 @@ class Onboard:
         t_msg = self._last_msg_s
         for msg in msgs:
             if isinstance(msg, Attitude | GlobalPosition):
-                t_msg = max(self._fc_time.to_loop(msg.time_boot_ms, now_s), t_msg)
+                # Not after this tick's time: the estimator is advanced to now_s, not beyond.
+                t_msg = max(min(self._fc_time.to_loop(msg.time_boot_ms, rx_s), now_s), t_msg)
             if isinstance(msg, Attitude):
                 self._predict_to(t_msg)
                 self.estimator.update_heading(HeadingSample(t_msg, msg.yaw_rad))
@@ -576,7 +595,7 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
         else None
     )
     fleet = open_fleet(ship, clock.speed_factor()) if ship.fleet is not None else None
-    onboard = Onboard(ship, link, clock.fleet_time_s, recorder, fleet)
+    onboard = Onboard(ship, link, clock.fleet_time_s, recorder, fleet, loop_time_s=clock.now_s)
     log.info(
         "%s: records in %s, loop %.0f Hz, link %s",
         cfg.boat_id,
