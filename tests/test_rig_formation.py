@@ -31,7 +31,10 @@ pytestmark = pytest.mark.rig
 # CI runs the five boats at 2x, not the scenario's 4x: on this 2-core machine the headroom keeps
 # telemetry delays (wall time, multiplied into simulated time) short. At 4x the fault run failed
 # its recovery checks 1 time in 4 (session 2); at 3x, once ATTITUDE went to 40 Hz, 1 in 2 today
-# (the restarted and the resumed boats still 4 m and 20 m out at the next fault).
+# (the restarted and the resumed boats still 4 m and 20 m out at the next fault). Session 4
+# found two causes that were not load: a restart's speed reference starting from sternway, and
+# a stopped process coming back with every message stamped too old (README, "The paper's
+# formation"). Both are fixed; 2x stays until runs at 3-4x show the headroom is not needed.
 RIG_SPEED = 2.0
 
 
