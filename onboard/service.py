@@ -198,7 +198,7 @@ class Onboard:
         # When the messages were read: the clock after the poll, never the tick's own time,
         # which a stall between reading the clock and reading the link (SIGSTOP, swap, the
         # scheduler) leaves older than messages sent meanwhile.
-        rx_s = max(self.loop_time_s(), now_s) if self.loop_time_s is not None else now_s
+        rx_s = max(self.loop_time_s(), now_s) if msgs and self.loop_time_s is not None else now_s
         if msgs:
             self._last_rx_s = now_s
         # A frame can arrive a tick late (a damaged length byte holds the scanner until it is

@@ -29,14 +29,15 @@ def _scan(data: bytes) -> tuple[list[Any], dict[str, int]]:
 def test_good_frames_behind_a_stray_start_byte_are_not_held_back() -> None:
     """A 0xFD claiming 255 bytes: the frames behind it come out now, not 267 bytes later."""
     good = _attitude_frames(3)  # 3 x 40 bytes (no zeros to trim), far short of 267
-    for stray, counter in (
-        (
-            bytes([0xFD, 255, 0, 0, 7, 1, 1, 0x77, 0x77, 0x77]),
-            "rx_unknown",
-        ),  # v2, id not in dialect
-        (bytes([0xFD, 255, 0, 0, 7, 1, 1, 30, 0, 0]), "rx_bad_frame"),  # v2 ATTITUDE, 255 > 28 B
-        (bytes([0xFE, 255, 7, 1, 1, 30]), "rx_bad_frame"),  # v1, ATTITUDE claiming 255 bytes
-    ):
+    strays = (
+        # v2, an id the dialect lacks
+        (bytes([0xFD, 255, 0, 0, 7, 1, 1, 0x77, 0x77, 0x77]), "rx_unknown"),
+        # v2, ATTITUDE claiming 255 > 28 bytes
+        (bytes([0xFD, 255, 0, 0, 7, 1, 1, 30, 0, 0]), "rx_bad_frame"),
+        # v1, ATTITUDE claiming 255 bytes
+        (bytes([0xFE, 255, 7, 1, 1, 30]), "rx_bad_frame"),
+    )
+    for stray, counter in strays:
         msgs, counts = _scan(stray + good)
         assert [m.time_boot_ms for m in msgs] == [0, 1, 2], stray
         assert counts[counter] >= 1 and counts["rx_frames"] == 3, counts
