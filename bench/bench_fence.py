@@ -16,7 +16,7 @@ import sys
 import time
 
 from bench.table import print_table
-from onboard.fence import (
+from onboard.core.fence import (
     AllowedArea,
     Circle,
     FenceConfig,

@@ -30,7 +30,7 @@ import yaml
 from bench.table import Row, print_table
 from hil.rig import run_variant
 from hil.scenario import load_scenario, resolve_mapping
-from onboard.schema import deep_merge
+from onboard.core.schema import deep_merge
 
 ROOT = Path(__file__).resolve().parents[1]
 FORMATION = ROOT / "config" / "scenarios" / "paper-formation.yaml"

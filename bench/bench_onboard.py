@@ -35,7 +35,7 @@ from bench.table import print_table
 from hil.rig import run_variant, ship_file_for
 from hil.scenario import load_scenario, resolve_mapping
 from hil.serve import with_speed
-from onboard.schema import deep_merge
+from onboard.core.schema import deep_merge
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "config" / "scenarios" / "hil-straight.yaml"
@@ -108,7 +108,7 @@ def realtime_run(rate_hz: float, work: Path, records: bool = True) -> dict[str, 
         _wait(links / "usv2.pty", 30.0)
         with open(log_path, "wb") as log:
             onboard = subprocess.Popen(
-                [sys.executable, "-m", "onboard.cli", "--config", str(ship_path)],
+                [sys.executable, "-m", "onboard.app.cli", "--config", str(ship_path)],
                 stdout=log, stderr=subprocess.STDOUT,
             )  # fmt: skip
             reader = subprocess.Popen(

@@ -25,13 +25,13 @@ from pathlib import Path
 from hil.plant import Plant, PlantState
 from hil.scenario import ResolvedScenario, resolve
 from hil.sim import run
-from onboard import control as ctl
-from onboard.autopilot import Autopilot
-from onboard.control import HeadingReference
-from onboard.estimate import nav_from_body_state
-from onboard.guidance import guide
-from onboard.path import build_path
-from onboard.vessel import VesselModel
+from onboard.core import control as ctl
+from onboard.core.autopilot import Autopilot
+from onboard.core.control import HeadingReference
+from onboard.core.estimate import nav_from_body_state
+from onboard.core.guidance import guide
+from onboard.core.path import build_path
+from onboard.core.vessel import VesselModel
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "config" / "scenarios" / "paper-straight.yaml"

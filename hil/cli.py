@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from onboard.schema import ConfigError
+from onboard.core.schema import ConfigError
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,7 +26,7 @@ from typing import Literal
 import numpy as np
 
 from hil.transport import ByteTransport
-from onboard.schema import integer, num
+from onboard.core.schema import integer, num
 
 __all__ = ["FaultKind", "FaultSpec", "FaultyTransport"]
 

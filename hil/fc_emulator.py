@@ -52,7 +52,7 @@ from typing import Any, Literal
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from onboard.mavframes import FrameScanner
+from onboard.io.mavframes import FrameScanner
 
 UINT16_MAX = 65535
 INT16_MAX = 32767

@@ -23,9 +23,9 @@ from typing import Literal
 from hil.faults import FaultSpec
 from hil.fc_emulator import EmulatorConfig
 from hil.sensors import SensorConfig
-from onboard.geo import GeoDatum
-from onboard.schema import integer, num
-from onboard.thrusters import ThrusterConfig, ThrusterKind
+from onboard.core.geo import GeoDatum
+from onboard.core.schema import integer, num
+from onboard.core.thrusters import ThrusterConfig, ThrusterKind
 
 __all__ = ["EmulatorSpec", "HilSpec", "ProcessFault"]
 

@@ -1,6 +1,6 @@
 """The simulated boat and sea: the paper's original equations (1)-(6), integrated with RK4.
 
-Deliberately independent of the controller's model code (onboard.vessel): the plant integrates
+Deliberately independent of the controller's model code (onboard.core.vessel): the plant integrates
 M nu_r_dot + C(nu_r) nu_r + D nu_r = B tau at the BODY ORIGIN, with its own parameter set, which may
 differ from what the controller believes (the mismatch scenarios). The current is irrotational and
 enters only the kinematics (METHOD 2.1 [choice, as in the paper]). Optional: first-order thrust
@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from onboard.schema import num
+from onboard.core.schema import num
 
 
 @dataclass(frozen=True)

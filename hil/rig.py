@@ -34,13 +34,13 @@ from hil.metrics import BoatTrace, compute_metrics, formation_metrics
 from hil.scenario import ResolvedScenario, resolve
 from hil.serve import with_speed
 from hil.sim import fence_area_of, fence_metrics
-from onboard.clock import SharedClock, ack_path_for
-from onboard.formation import along_track
-from onboard.path import OffsetPath, build_path, errors, project
-from onboard.path import Path as Track
-from onboard.schema import ConfigError, to_plain
-from onboard.thrusters import normalised_to_forces
-from onboard.vessel import VesselModel
+from onboard.core.formation import along_track
+from onboard.core.path import OffsetPath, build_path, errors, project
+from onboard.core.path import Path as Track
+from onboard.core.schema import ConfigError, to_plain
+from onboard.core.thrusters import normalised_to_forces
+from onboard.core.vessel import VesselModel
+from onboard.io.clock import SharedClock, ack_path_for
 
 Progress = Callable[[str], None]
 _PR_SET_PDEATHSIG = 1
@@ -341,7 +341,7 @@ def run_variant(
         ship_path.write_text(yaml.safe_dump(ship, sort_keys=False))
         ships[boat] = ship_path
     # Validate every ship file before starting anything (errors name the ship file).
-    from onboard.config import load_ship
+    from onboard.app.config import load_ship
 
     for ship_path in ships.values():
         load_ship(ship_path)
@@ -355,7 +355,7 @@ def run_variant(
     onboards = {
         b: Child(
             b,
-            [sys.executable, "-m", "onboard.cli", "--config", str(p)],
+            [sys.executable, "-m", "onboard.app.cli", "--config", str(p)],
             out_dir / f"onboard_{b}.log",
         )
         for b, p in ships.items()

@@ -35,7 +35,7 @@ import time
 from types import FrameType
 from typing import Any
 
-from onboard.peer_codec import (
+from onboard.core.peer_codec import (
     MAGIC,
     MAX_PAYLOAD_BYTES,
     PEER_FORMAT_VERSION,
@@ -45,7 +45,7 @@ from onboard.peer_codec import (
     encode,
     encode_unchecked,
 )
-from onboard.peers import ZenohConfig, build_zenoh_config, state_key
+from onboard.io.peers import ZenohConfig, build_zenoh_config, state_key
 
 KINDS = ("garbage", "wrong-version", "non-finite", "replay", "wrong-boat")
 _FLOAT_FIELDS = ("t_fleet_s", "s_m", "s_dot_mps", "lat_deg", "lon_deg", "heading_rad", "speed_mps")

@@ -2,7 +2,7 @@
 
 A scenario file is YAML with a base configuration and a `variants` mapping; each variant overrides
 only the keys it names (deep merge). Paths inside the file (the vessel files) are relative to the
-file. Every error names the file, the key and the reason (onboard.schema.ConfigError).
+file. Every error names the file, the key and the reason (onboard.core.schema.ConfigError).
 
 `extends: other.yaml` starts from another scenario file (relative to this one): this file's keys
 are deep-merged over it, its vessel paths stay relative to the file that named them, and a
@@ -19,12 +19,12 @@ from typing import Any
 
 from hil.hilspec import HilSpec
 from hil.plant import CurrentConfig, PlantParams, WindConfig
-from onboard.autopilot import AutopilotConfig
-from onboard.fence import FenceConfig
-from onboard.formation import FormationSpec
-from onboard.path import PathSpec
-from onboard.schema import ConfigError, build, deep_merge, load_yaml_file, num
-from onboard.vessel import VesselParams
+from onboard.core.autopilot import AutopilotConfig
+from onboard.core.fence import FenceConfig
+from onboard.core.formation import FormationSpec
+from onboard.core.path import PathSpec
+from onboard.core.schema import ConfigError, build, deep_merge, load_yaml_file, num
+from onboard.core.vessel import VesselParams
 
 
 @dataclass(frozen=True)

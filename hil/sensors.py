@@ -22,7 +22,7 @@ Determinism: every random stream (GNSS white noise, GNSS Gauss-Markov, each sens
 dropped, so a given seed gives the same noise with and without dropouts or latency.
 
 The simulator side is independent of the controller's code (DESIGN 2): this module imports
-neither onboard.estimator nor onboard.vessel. Its sample types mirror the estimator's inputs
+neither onboard.core.estimator nor onboard.core.vessel. Its sample types mirror the estimator's inputs
 field for field (``GnssFix(**dataclasses.asdict(m))``); a bench rig would encode them as MAVLink.
 """
 
@@ -36,7 +36,7 @@ from typing import Generic, Literal, TypeVar
 import numpy as np
 
 from hil.plant import PlantState
-from onboard.schema import integer, num
+from onboard.core.schema import integer, num
 
 __all__ = [
     "GaussMarkov",

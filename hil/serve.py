@@ -46,9 +46,9 @@ from hil.plant import Plant, PlantState
 from hil.scenario import ResolvedScenario
 from hil.sensors import GnssMeasurement, SensorSuite
 from hil.transport import PtyTransport
-from onboard.clock import AckFollower, SharedClockWriter, ack_path_for
-from onboard.geo import LocalFrame
-from onboard.thrusters import ThrusterConfig, normalised_to_forces
+from onboard.core.geo import LocalFrame
+from onboard.core.thrusters import ThrusterConfig, normalised_to_forces
+from onboard.io.clock import AckFollower, SharedClockWriter, ack_path_for
 
 __all__ = [
     "TRACKED_VALUES",
@@ -497,7 +497,7 @@ def serve(
                     stalls += 1
             for b in boats:
                 b.transmit(t1_s)
-            # Lockstep (onboard.clock): never more than a control period ahead of a
+            # Lockstep (onboard.io.clock): never more than a control period ahead of a
             # responsive onboard process.
             for f in followers:
                 f.wait_until(t1_s, lead_s)

@@ -19,26 +19,26 @@ import numpy as np
 from hil.metrics import BoatTrace, compute_metrics, formation_metrics
 from hil.plant import Plant, PlantState
 from hil.scenario import ResolvedScenario, resolve
-from onboard.autopilot import Autopilot
-from onboard.estimate import nav_from_body_state
-from onboard.fence import (
+from onboard.core.autopilot import Autopilot
+from onboard.core.estimate import nav_from_body_state
+from onboard.core.fence import (
     AllowedArea,
     FenceGuard,
     FenceInput,
     build_area,
     stopping_distance_m,
 )
-from onboard.formation import (
+from onboard.core.formation import (
     AlongTrack,
     FormationMember,
     NeighbourState,
     along_track,
     check_offsets_feasible,
 )
-from onboard.path import OffsetPath, build_path, errors, project
-from onboard.path import Path as Track
-from onboard.schema import to_plain
-from onboard.vessel import VesselModel
+from onboard.core.path import OffsetPath, build_path, errors, project
+from onboard.core.path import Path as Track
+from onboard.core.schema import to_plain
+from onboard.core.vessel import VesselModel
 
 Progress = Callable[[str], None]
 
@@ -61,7 +61,7 @@ def fence_area_of(resolved: ResolvedScenario) -> AllowedArea | None:
     cfg = resolved.config
     if not cfg.fence.enabled:
         return None
-    from onboard.geo import LocalFrame
+    from onboard.core.geo import LocalFrame
 
     return build_area(cfg.fence, LocalFrame(cfg.hil.datum), resolved.source.parent)
 

@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 from hil.scenario import resolve
-from onboard.schema import ConfigError, load
-from onboard.vessel import VesselParams
+from onboard.core.schema import ConfigError, load
+from onboard.core.vessel import VesselParams
 
 ROOT = Path(__file__).resolve().parents[1]
 VESSEL = ROOT / "config" / "vessels" / "paper-model.yaml"

@@ -1,4 +1,4 @@
-"""onboard.estimator against the RK4 plant and the simulated sensors (METHOD 7.1).
+"""onboard.core.estimator against the RK4 plant and the simulated sensors (METHOD 7.1).
 
 The paper-model hull (config/vessels/paper-model.yaml) in hil.plant, hil.sensors with the default
 noise (GNSS 0.3 m white + 0.2 m / 60 s Gauss-Markov, 0.05 m/s; heading 0.5 deg; gyro 0.005 rad/s
@@ -28,16 +28,16 @@ from hil.sensors import (
     SensorConfig,
     SensorSuite,
 )
-from onboard.estimate import NavState, nav_from_body_state
-from onboard.estimator import (
+from onboard.core.estimate import NavState, nav_from_body_state
+from onboard.core.estimator import (
     EstimatorConfig,
     GnssFix,
     GyroSample,
     HeadingSample,
     StateEstimator,
 )
-from onboard.schema import ConfigError, build, load
-from onboard.vessel import VesselModel, VesselParams
+from onboard.core.schema import ConfigError, build, load
+from onboard.core.vessel import VesselModel, VesselParams
 
 VESSEL_FILE = Path(__file__).resolve().parents[1] / "config" / "vessels" / "paper-model.yaml"
 CURRENT = CurrentConfig(speed_mps=0.2, direction_deg=30.0)

@@ -5,16 +5,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, cast
 
-from onboard.config import load_ship
-from onboard.mavlink_link import (
+from onboard.app.config import load_ship
+from onboard.app.loop import Onboard
+from onboard.core.supervisor import Mode
+from onboard.io.mavlink_link import (
     ROVER_MODE_HOLD,
     ROVER_MODE_MANUAL,
     FlightControllerLink,
     Heartbeat,
     StatusText,
 )
-from onboard.service import Onboard
-from onboard.supervisor import Mode
 
 ROOT = Path(__file__).resolve().parents[1]
 

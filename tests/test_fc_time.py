@@ -15,9 +15,9 @@ from typing import cast
 import numpy as np
 import pytest
 
-from onboard.config import load_ship
-from onboard.mavlink_link import Attitude, FlightControllerLink
-from onboard.service import FcTimeMap, Onboard
+from onboard.app.config import load_ship
+from onboard.app.loop import FcTimeMap, Onboard
+from onboard.io.mavlink_link import Attitude, FlightControllerLink
 from tests.test_fc_mode import FakeLink
 
 ROOT = Path(__file__).resolve().parents[1]

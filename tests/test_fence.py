@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.fence import (
+from onboard.core.fence import (
     AllowedArea,
     Circle,
     CircleZone,
@@ -27,7 +27,7 @@ from onboard.fence import (
     polygon_problem,
     stopping_distance_m,
 )
-from onboard.geo import GeoDatum, LocalFrame
+from onboard.core.geo import GeoDatum, LocalFrame
 
 DATUM = GeoDatum(35.7072377, 120.150320)
 FRAME = LocalFrame(DATUM)
@@ -283,8 +283,8 @@ def _square_ll(x0: float, y0: float, x1: float, y1: float) -> list[list[float]]:
 
 
 def test_a_path_leaving_the_fence_is_refused_or_warned(tmp_path: Path) -> None:
-    from onboard.config import load_ship
-    from onboard.schema import ConfigError
+    from onboard.app.config import load_ship
+    from onboard.core.schema import ConfigError
 
     # single-boat's path runs from (0, -200) to (0, 3000) east: this fence ends at 1000 m.
     small = {"inclusion_polygons": [{"points": _square_ll(-100, -300, 100, 1000)}]}

@@ -8,9 +8,9 @@ from typing import Any
 import pytest
 import yaml
 
-from onboard.cli import check_report
-from onboard.config import load_ship
-from onboard.schema import ConfigError
+from onboard.app.cli import check_report
+from onboard.app.config import load_ship
+from onboard.core.schema import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
@@ -88,8 +88,8 @@ def test_fleet_config_errors_name_file_key_and_reason(
 
 def test_field_fleet_slots_follow_method_6_1() -> None:
     """Field test: USV2 at -135 deg is port back, USV3 at +135 deg starboard back, 300 m."""
-    from onboard.config import FleetConfig
-    from onboard.schema import build, load_yaml_file
+    from onboard.app.config import FleetConfig
+    from onboard.core.schema import build, load_yaml_file
 
     path = CONFIG / "fleets" / "paper-field.yaml"
     fleet = build(FleetConfig, load_yaml_file(path), str(path))
@@ -100,7 +100,7 @@ def test_field_fleet_slots_follow_method_6_1() -> None:
 
 
 def test_speed_schedule_is_piecewise_linear_in_fleet_time() -> None:
-    from onboard.config import MissionConfig
+    from onboard.app.config import MissionConfig
 
     m = MissionConfig(speed_mps=5.0, schedule=((0.0, 3.0), (100.0, 5.0)), epoch_s=1000.0)
     assert m.speed_at(900.0) == 3.0  # held before the first breakpoint

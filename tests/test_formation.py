@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from onboard.formation import (
+from onboard.core.formation import (
     AlongTrack,
     CoordinationConfig,
     FormationMember,
@@ -22,7 +22,7 @@ from onboard.formation import (
     parse_graph,
     resolve_slot,
 )
-from onboard.path import SplinePath, StraightPath
+from onboard.core.path import SplinePath, StraightPath
 
 CHAIN = ("usv1-usv2", "usv2-usv3", "usv3-usv4", "usv4-usv5")
 BOATS = frozenset(f"usv{i}" for i in range(1, 6))

@@ -1,4 +1,4 @@
-"""onboard.geo: geodetic <-> local NED about a datum."""
+"""onboard.core.geo: geodetic <-> local NED about a datum."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import pymap3d
 import pymap3d.vincenty
 import pytest
 
-from onboard.geo import GeoDatum, LocalFrame
-from onboard.schema import ConfigError, build
+from onboard.core.geo import GeoDatum, LocalFrame
+from onboard.core.schema import ConfigError, build
 
 A = (35.7072377, 120.150320)
 B = (35.7072468, 120.2173775)

@@ -15,13 +15,13 @@ import pytest
 from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
-from onboard.autopilot import Autopilot, AutopilotConfig
-from onboard.control import ControlConfig, LimitsConfig, ReferenceModelConfig
-from onboard.estimate import NavState
-from onboard.guidance import GuidanceConfig, GuidanceOutput, guide, lookahead, wrap
-from onboard.path import Path, SplinePath, StraightPath, errors
-from onboard.schema import load
-from onboard.vessel import VesselModel, VesselParams
+from onboard.core.autopilot import Autopilot, AutopilotConfig
+from onboard.core.control import ControlConfig, LimitsConfig, ReferenceModelConfig
+from onboard.core.estimate import NavState
+from onboard.core.guidance import GuidanceConfig, GuidanceOutput, guide, lookahead, wrap
+from onboard.core.path import Path, SplinePath, StraightPath, errors
+from onboard.core.schema import load
+from onboard.core.vessel import VesselModel, VesselParams
 
 REPO = FsPath(__file__).resolve().parents[1]
 PAPER_WAYPOINTS = ((0.0, 0.0), (100.0, 100.0), (150.0, 200.0), (150.0, 300.0), (200.0, 400.0),

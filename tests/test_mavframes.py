@@ -6,7 +6,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from onboard.mavframes import FrameScanner
+from onboard.io.mavframes import FrameScanner
 
 
 def _attitude_frames(count: int) -> bytes:

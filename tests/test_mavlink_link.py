@@ -30,7 +30,8 @@ from hil.fc_emulator import (
     SensorSnapshot,
 )
 from hil.transport import PtyTransport, UdpTransport
-from onboard.mavlink_link import (
+from onboard.core.thrusters import ThrusterConfig, forces_to_normalised, normalised_to_forces
+from onboard.io.mavlink_link import (
     Attitude,
     CommandAck,
     FlightControllerLink,
@@ -43,7 +44,6 @@ from onboard.mavlink_link import (
     decode,
     statustext_chunks,
 )
-from onboard.thrusters import ThrusterConfig, forces_to_normalised, normalised_to_forces
 
 SENSORS = SensorSnapshot(
     lat_deg=59.9123456,
@@ -350,7 +350,7 @@ def test_garbage_from_the_fc_side_never_raises(rig_factory: Any) -> None:
     n = len(rig.of(Attitude))
     rig.until(lambda: len(rig.of(Attitude)) > n + 5, 3.0)
     assert "internal_error" not in rig.link.counters
-    # Counted by the resynchronising scanner (onboard.mavframes): garbage and bad frames.
+    # Counted by the resynchronising scanner (onboard.io.mavframes): garbage and bad frames.
     assert rig.link.counters.get("rx_bad_frame", 0) > 0
     assert rig.link.counters.get("rx_garbage_bytes", 0) > 0
 

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from scipy.integrate import quad
 from scipy.interpolate import CubicSpline
 
-from onboard.path import (
+from onboard.core.path import (
     OffsetPath,
     PathFrame,
     PathSpec,

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.peer_codec import (
+from onboard.core.peer_codec import (
     MAX_PAYLOAD_BYTES,
     PEER_FORMAT_VERSION,
     PeerSample,

@@ -15,16 +15,16 @@ from pathlib import Path
 
 import pytest
 
-from onboard.peer_codec import PeerSample, StatusFlags, decode, encode, encode_unchecked
-from onboard.peers import (
+from onboard.core.peer_codec import PeerSample, StatusFlags, decode, encode, encode_unchecked
+from onboard.core.peer_table import PeerTable
+from onboard.core.schema import ConfigError, build
+from onboard.io.peers import (
     LEASE_FLOOR_S,
     FleetLink,
-    PeerTable,
     ZenohConfig,
     build_zenoh_config,
     scaled_timing,
 )
-from onboard.schema import ConfigError, build
 
 ROOT = Path(__file__).resolve().parents[1]
 BOATS = frozenset({"usv1", "usv2", "usv3", "usv4"})
@@ -352,9 +352,10 @@ def test_loopback_samples_liveliness_and_leave(boats: list[Boat]) -> None:
 
 CHILD = """
 import signal, sys, time
-from onboard.schema import ConfigError, build
-from onboard.peer_codec import PeerSample
-from onboard.peers import FleetLink, PeerTable, ZenohConfig
+from onboard.core.schema import ConfigError, build
+from onboard.core.peer_codec import PeerSample
+from onboard.core.peer_table import PeerTable
+from onboard.io.peers import FleetLink, ZenohConfig
 fleet = frozenset({"usv1", "usv2"})
 table = PeerTable("f", "usv2", fleet, frozenset({"usv1"}))
 cfg = ZenohConfig(connect=(sys.argv[1],), listen=(sys.argv[2],), lease_s=1.0)

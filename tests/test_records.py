@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from onboard.records import (
+from onboard.io.records import (
     CsvRecord,
     fsync_dir,
     list_runs,
@@ -125,7 +125,7 @@ def test_prune_tolerates_a_run_deleted_meanwhile(
     a = make_run(tmp_path, "usv1", T0, 1, 1000)
     b = make_run(tmp_path, "usv1", T0 + timedelta(seconds=1), 2, 1000)
     c = make_run(tmp_path, "usv1", T0 + timedelta(seconds=2), 3, 1000)
-    import onboard.records as records
+    import onboard.io.records as records
 
     real = records._tree_size
 
@@ -227,7 +227,7 @@ WRITER = textwrap.dedent(
     """
     import sys, time
     from pathlib import Path
-    from onboard.records import CsvRecord
+    from onboard.io.records import CsvRecord
 
     FLUSH_S = float(sys.argv[2])
     rec = CsvRecord(Path(sys.argv[1]), ["seq", "t_s", "payload"], flush_interval_s=FLUSH_S)

@@ -15,7 +15,7 @@ import pytest
 from hil.rig import load_truth, run_variant
 from hil.scenario import ResolvedScenario, load_scenario, resolve_mapping
 from hil.serve import with_speed
-from onboard.schema import deep_merge
+from onboard.core.schema import deep_merge
 
 ROOT = Path(__file__).resolve().parents[1]
 FENCE_CURRENT = ROOT / "config" / "scenarios" / "fence-current.yaml"

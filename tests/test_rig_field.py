@@ -18,7 +18,7 @@ import pytest
 
 from hil.rig import load_truth, run_variant
 from hil.scenario import ResolvedScenario, load_scenario, resolve, resolve_mapping
-from onboard.schema import deep_merge
+from onboard.core.schema import deep_merge
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELD = ROOT / "config" / "scenarios" / "paper-field.yaml"

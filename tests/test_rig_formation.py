@@ -20,7 +20,7 @@ from hil.metrics import formation_errors
 from hil.rig import load_truth, run_variant, trace_from_truth, xi_from_truth
 from hil.scenario import resolve
 from hil.serve import with_speed
-from onboard.records import read_rows
+from onboard.io.records import read_rows
 
 ROOT = Path(__file__).resolve().parents[1]
 FORMATION = ROOT / "config" / "scenarios" / "paper-formation.yaml"

@@ -1,4 +1,4 @@
-"""Tests for onboard.schema: every error kind names file, key path and reason."""
+"""Tests for onboard.core.schema: every error kind names file, key path and reason."""
 
 import copy
 import dataclasses
@@ -16,7 +16,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard.schema import (
+from onboard.core.schema import (
     ConfigError,
     build,
     deep_merge,
@@ -334,7 +334,7 @@ FUTURE_SRC = """
 from __future__ import annotations
 import dataclasses
 from typing import Optional, Tuple
-from onboard.schema import num
+from onboard.core.schema import num
 
 @dataclasses.dataclass(frozen=True)
 class Inner:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from onboard.sdnotify import SdNotify, ServiceNotifier
+from onboard.io.sdnotify import SdNotify, ServiceNotifier
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -215,7 +215,7 @@ def test_no_watchdog_configured_sends_no_pings(listener: tuple[socket.socket, st
 CHILD = textwrap.dedent(
     """
     import time
-    from onboard.sdnotify import SdNotify, ServiceNotifier
+    from onboard.io.sdnotify import SdNotify, ServiceNotifier
 
     notifier = ServiceNotifier(SdNotify.from_env(), status_interval_s=0.05)
     end = time.monotonic() + 1.0

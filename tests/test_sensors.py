@@ -21,7 +21,7 @@ from hil.sensors import (
     SensorSamples,
     SensorSuite,
 )
-from onboard.schema import ConfigError, build
+from onboard.core.schema import ConfigError, build
 
 Measurement = GnssMeasurement | HeadingMeasurement | GyroMeasurement
 

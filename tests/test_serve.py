@@ -29,9 +29,9 @@ from hil.faults import FaultSpec, FaultyTransport
 from hil.fc_emulator import EmulatorConfig, FlightControllerEmulator
 from hil.scenario import ResolvedScenario, load_scenario, resolve_mapping
 from hil.serve import TRUTH_COLUMNS, ServeResult, forces_from_outputs, serve
-from onboard.clock import SharedClock
-from onboard.schema import ConfigError, build, deep_merge
-from onboard.thrusters import ThrusterConfig, normalised_to_forces
+from onboard.core.schema import ConfigError, build, deep_merge
+from onboard.core.thrusters import ThrusterConfig, normalised_to_forces
+from onboard.io.clock import SharedClock
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE_SCENARIO = ROOT / "config" / "scenarios" / "paper-straight.yaml"
@@ -398,7 +398,7 @@ _ONBOARD_STANDIN = """
 import sys, time
 from pathlib import Path
 from pymavlink import mavutil
-from onboard.clock import SharedClock
+from onboard.io.clock import SharedClock
 link, clock = Path(sys.argv[1]), Path(sys.argv[2])
 deadline = time.monotonic() + 30.0
 while not (link.exists() and clock.exists()) and time.monotonic() < deadline:

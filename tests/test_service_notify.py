@@ -29,9 +29,9 @@ import yaml
 from hil.rig import ship_file_for
 from hil.scenario import load_scenario, resolve_mapping
 from hil.serve import serve
-from onboard.clock import SharedClock, SharedClockWriter
-from onboard.records import read_rows
-from onboard.schema import deep_merge
+from onboard.core.schema import deep_merge
+from onboard.io.clock import SharedClock, SharedClockWriter
+from onboard.io.records import read_rows
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "config" / "scenarios" / "hil-straight.yaml"
@@ -148,7 +148,7 @@ def test_ready_status_watchdog_stall_and_clean_stop(tmp_path: Path) -> None:
         }
         env.pop("WATCHDOG_PID", None)
         proc = subprocess.Popen(
-            [sys.executable, "-m", "onboard.cli", "--config", str(ship_path)],
+            [sys.executable, "-m", "onboard.app.cli", "--config", str(ship_path)],
             env=env,
             cwd=ROOT,
             stdout=subprocess.DEVNULL,
@@ -197,13 +197,13 @@ def test_a_stop_request_racing_a_finished_run_leaves_exit_0(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """Once `run` has returned, SIGTERM and SIGINT are ignored through interpreter shutdown."""
-    import onboard.cli
-    import onboard.service
+    import onboard.app.cli
+    import onboard.app.loop
 
-    monkeypatch.setattr(onboard.service, "run", lambda *_args: 0)
+    monkeypatch.setattr(onboard.app.loop, "run", lambda *_args: 0)
     saved = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
-        assert onboard.cli.main(["--config", str(ROOT / "config" / "single-boat.yaml")]) == 0
+        assert onboard.app.cli.main(["--config", str(ROOT / "config" / "single-boat.yaml")]) == 0
         assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN
         assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
     finally:

@@ -10,8 +10,8 @@ from typing import Any
 import pytest
 import yaml
 
-from onboard.config import load_ship
-from onboard.schema import ConfigError
+from onboard.app.config import load_ship
+from onboard.core.schema import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIP1 = ROOT / "config" / "single-boat.yaml"
@@ -30,7 +30,7 @@ def _ship(tmp_path: Path, mutate: Any = None) -> Path:
 
 def _onboard(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "onboard.cli", *args],
+        [sys.executable, "-m", "onboard.app.cli", *args],
         capture_output=True,
         text=True,
         timeout=60,

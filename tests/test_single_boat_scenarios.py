@@ -16,7 +16,7 @@ import pytest
 from hil.metrics import BoatMetrics, compute_metrics
 from hil.scenario import ResolvedScenario, load_scenario, resolve, resolve_mapping
 from hil.sim import RunResult, run, run_file
-from onboard.schema import deep_merge
+from onboard.core.schema import deep_merge
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios"

@@ -5,8 +5,8 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-from onboard.clock import SharedClock, SharedClockWriter
-from onboard.supervisor import FailsafeConfig, Health, Mode, Supervisor
+from onboard.core.supervisor import FailsafeConfig, Health, Mode, Supervisor
+from onboard.io.clock import SharedClock, SharedClockWriter
 
 OK = Health(True, True, True, True)
 

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.thrusters import (
+from onboard.core.thrusters import (
     PwmChannel,
     ThrusterConfig,
     achievable_limits,

@@ -11,8 +11,8 @@ import pytest
 
 from hil.plant import CurrentConfig, Plant, PlantState, WindConfig
 from hil.scenario import plant_params_from_vessel
-from onboard.schema import load
-from onboard.vessel import VesselModel, VesselParams, froude_scaled
+from onboard.core.schema import load
+from onboard.core.vessel import VesselModel, VesselParams, froude_scaled
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_MODEL = ROOT / "config" / "vessels" / "paper-model.yaml"

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from onboard.vessel import VesselModel
+from onboard.core.vessel import VesselModel
 
 
 @dataclass(frozen=True, slots=True)

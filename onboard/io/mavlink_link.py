@@ -50,8 +50,8 @@ from typing import Any, BinaryIO, Literal
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from onboard.mavframes import FrameScanner
-from onboard.thrusters import PwmChannel, normalised_to_pwm
+from onboard.core.thrusters import PwmChannel, normalised_to_pwm
+from onboard.io.mavframes import FrameScanner
 
 UINT16_MAX = 65535
 INT16_MAX = 32767
@@ -662,7 +662,7 @@ class FlightControllerLink:
                 if not data:
                     break
                 # Our own scanner, not mavutil's parser: it resynchronises after a bad frame
-                # instead of letting garbage swallow the good frames behind it (onboard.mavframes).
+                # instead of letting garbage swallow the good frames behind it (onboard.io.mavframes).
                 for msg in self._scanner.feed(bytes(data)):
                     self._handle_rx(msg, now_s, out)
                     received += 1
@@ -897,7 +897,7 @@ class FlightControllerLink:
 
     def send_command(self, throttle: float, steering: float) -> StickCommand | None:
         """Mixer-level throttle and steering in [-1, 1] (as from
-        ``onboard.thrusters.forces_to_normalised``) as RC override or MANUAL_CONTROL."""
+        ``onboard.core.thrusters.forces_to_normalised``) as RC override or MANUAL_CONTROL."""
         if not self._sending():
             return None
         cmd = encode_sticks(self.cfg, throttle, steering)

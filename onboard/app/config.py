@@ -1,7 +1,7 @@
 """The ship file `usv-onboard --config ship1.yaml` reads, and what it resolves to.
 
 Every key is a field of a frozen dataclass below or of the module that owns it (guidance,
-control, estimator, link, thrusters, failsafe); `onboard.schema` turns the YAML into them and
+control, estimator, link, thrusters, failsafe); `onboard.core.schema` turns the YAML into them and
 reports any error as `file: key: reason` before any I/O happens. Relative paths in the file (the
 vessel file, the record directory) are relative to the file itself.
 """
@@ -15,19 +15,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from onboard.autopilot import AutopilotConfig
-from onboard.control import LimitsConfig
-from onboard.estimator import EstimatorConfig
-from onboard.fence import AllowedArea, FenceConfig, FenceError, build_area, path_leaves_area
-from onboard.formation import FormationSpec, Slot, check_offsets_feasible
-from onboard.geo import GeoDatum, LocalFrame
-from onboard.mavlink_link import LinkConfig
-from onboard.path import OffsetPath, PathSpec, build_path
-from onboard.peers import ZenohConfig
-from onboard.schema import ConfigError, build, integer, load_yaml_file, num
-from onboard.supervisor import FailsafeConfig
-from onboard.thrusters import ThrusterConfig, achievable_limits
-from onboard.vessel import VesselParams
+from onboard.core.autopilot import AutopilotConfig
+from onboard.core.control import LimitsConfig
+from onboard.core.estimator import EstimatorConfig
+from onboard.core.fence import AllowedArea, FenceConfig, FenceError, build_area, path_leaves_area
+from onboard.core.formation import FormationSpec, Slot, check_offsets_feasible
+from onboard.core.geo import GeoDatum, LocalFrame
+from onboard.core.path import OffsetPath, PathSpec, build_path
+from onboard.core.schema import ConfigError, build, integer, load_yaml_file, num
+from onboard.core.supervisor import FailsafeConfig
+from onboard.core.thrusters import ThrusterConfig, achievable_limits
+from onboard.core.vessel import VesselParams
+from onboard.io.mavlink_link import LinkConfig
+from onboard.io.peers import ZenohConfig
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,8 @@ from typing import Literal
 
 import numpy as np
 
-from onboard.geo import LocalFrame
-from onboard.schema import num
+from onboard.core.geo import LocalFrame
+from onboard.core.schema import num
 
 Point = tuple[float, float]
 Layer = Literal["clear", "margin", "breach", "give-up"]

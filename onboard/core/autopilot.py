@@ -13,13 +13,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from onboard import control as ctl
-from onboard.control import ControlConfig, HeadingReference, TorqueBudget
-from onboard.estimate import NavState
-from onboard.fence import FenceCommand
-from onboard.guidance import GuidanceConfig, guide, wrap
-from onboard.path import Path
-from onboard.vessel import VesselModel
+from onboard.core import control as ctl
+from onboard.core.control import ControlConfig, HeadingReference, TorqueBudget
+from onboard.core.estimate import NavState
+from onboard.core.fence import FenceCommand
+from onboard.core.guidance import GuidanceConfig, guide, wrap
+from onboard.core.path import Path
+from onboard.core.vessel import VesselModel
 
 # A tick interval longer than this is a gap (a stalled loop or a restart), not an integration step.
 MAX_INTEGRATION_STEP_S = 0.5

@@ -8,7 +8,7 @@ One configuration covers the four laws the project compares (METHOD 4.4):
   analytic psi_d_dot, gamma 0.002.
 
 The functions are pure: the path-parameter w and the drift estimate beta_hat are states the caller
-integrates (onboard.autopilot), here we only compute their derivatives.
+integrates (onboard.core.autopilot), here we only compute their derivatives.
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from onboard.estimate import NavState
-from onboard.path import Path, errors
-from onboard.schema import num
-from onboard.vessel import VesselModel
+from onboard.core.estimate import NavState
+from onboard.core.path import Path, errors
+from onboard.core.schema import num
+from onboard.core.vessel import VesselModel
 
 TWO_PI = 2.0 * math.pi
 

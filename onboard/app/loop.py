@@ -25,13 +25,21 @@ from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
-from onboard.autopilot import Autopilot, TickOutput
-from onboard.clock import Clock
-from onboard.config import ResolvedShip
-from onboard.estimator import GnssFix, GyroSample, HeadingSample, StateEstimator
-from onboard.fence import LAYER_RANK, FenceGuard, FenceInput, FenceState, stopping_distance_m
-from onboard.fleet import Coordinator, CoordinatorOutput, FleetAgent
-from onboard.mavlink_link import (
+from onboard.app.config import ResolvedShip
+from onboard.core.autopilot import Autopilot, TickOutput
+from onboard.core.coordinator import Coordinator, CoordinatorOutput
+from onboard.core.estimator import GnssFix, GyroSample, HeadingSample, StateEstimator
+from onboard.core.fence import LAYER_RANK, FenceGuard, FenceInput, FenceState, stopping_distance_m
+from onboard.core.path import OffsetPath, build_path
+from onboard.core.path import Path as Track
+from onboard.core.peer_codec import StatusFlags
+from onboard.core.peer_table import PeerTable
+from onboard.core.supervisor import Health, Mode, Supervisor, Transition
+from onboard.core.thrusters import forces_to_normalised, normalised_to_forces
+from onboard.core.vessel import VesselModel
+from onboard.io.clock import Clock
+from onboard.io.fleet_agent import FleetAgent
+from onboard.io.mavlink_link import (
     ROVER_MODE_HOLD,
     ROVER_MODE_MANUAL,
     Attitude,
@@ -40,15 +48,9 @@ from onboard.mavlink_link import (
     GpsRaw,
     StatusText,
 )
-from onboard.path import OffsetPath, build_path
-from onboard.path import Path as Track
-from onboard.peer_codec import StatusFlags
-from onboard.peers import FleetLink, PeerTable, new_boot_epoch
-from onboard.records import CsvRecord, new_run_dir, prune_runs
-from onboard.sdnotify import SdNotify, ServiceNotifier
-from onboard.supervisor import Health, Mode, Supervisor, Transition
-from onboard.thrusters import forces_to_normalised, normalised_to_forces
-from onboard.vessel import VesselModel
+from onboard.io.peers import FleetLink, new_boot_epoch
+from onboard.io.records import CsvRecord, new_run_dir, prune_runs
+from onboard.io.sdnotify import SdNotify, ServiceNotifier
 
 log = logging.getLogger("usv.onboard")
 
@@ -700,7 +702,10 @@ def open_fleet(ship: ResolvedShip, speed_factor: float) -> FleetAgent:
         ship.fleet.config.fleet_id, ship.fleet.zenoh.mode, epoch,
         ",".join(sorted(ship.fleet.neighbours)) or "none", link.lease_s,
     )  # fmt: skip
-    return FleetAgent(Coordinator(ship, table, epoch), link)
+    coordinator = Coordinator(
+        ship.config.boat_id, spec, ship.frame, build_path(ship.path), table, epoch
+    )
+    return FleetAgent(coordinator, link)
 
 
 def install_signal_handlers(stop: threading.Event) -> None:

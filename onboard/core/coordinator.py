@@ -1,8 +1,7 @@
 """A boat's part in the fleet: its progress out, its neighbours' in, the speed law in between.
 
-`Coordinator` is pure (the peer table, the slot and the law; time and navigation state come in
-as arguments); `FleetAgent` is the thin shell that drains and feeds the zenoh link once per
-tick at the configured publish rate.
+`Coordinator` is pure: the peer table, the slot and the law; time and navigation state come in
+as arguments. Its shell, `onboard.io.fleet_agent.FleetAgent`, drains and feeds the zenoh link.
 
 Which neighbours count (METHOD 6.3 and issue #4):
 - a neighbour whose newest valid sample is older than `stale_after_s`, or whose liveliness
@@ -22,20 +21,20 @@ import logging
 import math
 from dataclasses import dataclass
 
-from onboard.config import ResolvedShip
-from onboard.estimate import NavState
-from onboard.formation import (
+from onboard.core.estimate import NavState
+from onboard.core.formation import (
     AlongTrack,
     FormationMember,
     FormationOutput,
+    FormationSpec,
     NeighbourState,
     along_track,
     has_spanning_tree,
 )
-from onboard.geo import LocalFrame
-from onboard.path import Path, build_path
-from onboard.peer_codec import PeerSample, StatusFlags
-from onboard.peers import FleetLink, PeerTable
+from onboard.core.geo import LocalFrame
+from onboard.core.path import Path
+from onboard.core.peer_codec import PeerSample, StatusFlags
+from onboard.core.peer_table import PeerTable
 
 log = logging.getLogger("usv.fleet")
 
@@ -63,17 +62,19 @@ class Coordinator:
     """The pure side: peer table + slot + law, and the bookkeeping of what changed."""
 
     def __init__(
-        self, ship: ResolvedShip, table: PeerTable, boot_epoch: int, reference: Path | None = None
+        self,
+        boat_id: str,
+        spec: FormationSpec,
+        frame: LocalFrame,
+        reference: Path,
+        table: PeerTable,
+        boot_epoch: int,
     ) -> None:
-        if ship.fleet is None:
-            raise ValueError("fleet: this ship file names no fleet")
-        self.fleet = ship.fleet
-        self.boat_id = ship.config.boat_id
+        self.boat_id = boat_id
         self.table = table
         self.boot_epoch = boot_epoch
-        self.frame: LocalFrame = ship.frame
-        self.reference = reference or build_path(ship.path)
-        spec = ship.fleet.config.formation
+        self.frame = frame
+        self.reference = reference
         self.member = FormationMember.from_spec(spec, self.boat_id)
         self.listens = spec.listens_to()
         self._seq = 0
@@ -160,7 +161,7 @@ class Coordinator:
             heading = math.atan2(math.sin(nav.psi_rad), math.cos(nav.psi_rad)) % (2 * math.pi)
             speed = math.hypot(nav.vg_x_mps, nav.vg_y_mps)
         return PeerSample(
-            fleet_id=self.fleet.config.fleet_id,
+            fleet_id=self.table.fleet_id,
             boat_id=self.boat_id,
             boot_epoch=self.boot_epoch,
             seq=self._seq,
@@ -189,40 +190,3 @@ class Coordinator:
     @property
     def live(self) -> frozenset[str]:
         return self._live
-
-
-class FleetAgent:
-    """The shell: one zenoh link, drained and fed once per control tick."""
-
-    def __init__(self, coordinator: Coordinator, link: FleetLink) -> None:
-        self.coordinator = coordinator
-        self.link = link
-
-    def receive(self, t_fleet_s: float) -> None:
-        self.link.drain(t_fleet_s)
-
-    def send(self, t_fleet_s: float, nav: NavState | None, flags: StatusFlags) -> None:
-        if self.link.publish_due(t_fleet_s):
-            self.link.publish(self.coordinator.sample(t_fleet_s, nav, flags))
-
-    def counters(self) -> dict[str, float]:
-        table = self.coordinator.table
-        ages = sorted(self.coordinator.peer_ages_s)
-        age_stats = (
-            {
-                "peer_age_ms_median": 1e3 * ages[len(ages) // 2],
-                "peer_age_ms_p99": 1e3 * ages[min(len(ages) - 1, int(0.99 * len(ages)))],
-            }
-            if ages
-            else {}
-        )
-        return {
-            **age_stats,
-            "accepted": table.accepted,
-            "fallbacks": self.coordinator.fallbacks,
-            **{f"rejected_{k}": v for k, v in sorted(table.rejections.items())},
-            **{f"link_{k}": v for k, v in sorted(self.link.counters.items())},
-        }
-
-    def close(self) -> None:
-        self.link.close()

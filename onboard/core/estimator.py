@@ -97,9 +97,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from onboard.estimate import NavState
-from onboard.schema import integer, num
-from onboard.vessel import VesselModel
+from onboard.core.estimate import NavState
+from onboard.core.schema import integer, num
+from onboard.core.vessel import VesselModel
 
 __all__ = [
     "EstimatorConfig",

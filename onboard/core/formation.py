@@ -26,8 +26,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 
-from onboard.path import Path, errors, project
-from onboard.schema import num
+from onboard.core.path import Path, errors, project
+from onboard.core.schema import num
 
 # Fraction of the path's minimum radius a lateral offset may use (|kappa l| <= this): beyond it
 # the inner slot's own path turns too tightly for the hull (METHOD 6.2, "Curved reference").

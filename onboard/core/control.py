@@ -9,7 +9,7 @@
   reference model sized from the torque budget, the speed envelope. The lookahead floor lives in
   guidance and uses `TorqueBudget.r_max`.
 
-Pure functions and a table built once; the controller states are integrated by onboard.autopilot.
+Pure functions and a table built once; the controller states are integrated by onboard.core.autopilot.
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ import bisect
 import math
 from dataclasses import dataclass, field
 
-from onboard.guidance import wrap
-from onboard.schema import num
-from onboard.vessel import VesselModel
+from onboard.core.guidance import wrap
+from onboard.core.schema import num
+from onboard.core.vessel import VesselModel
 
 
 @dataclass(frozen=True)

@@ -10,11 +10,11 @@ import threading
 
 import yaml
 
-from onboard.clock import Clock, MonotonicClock, SharedClock
-from onboard.config import ResolvedShip, load_ship
-from onboard.path import OffsetPath, build_path
-from onboard.schema import ConfigError, to_plain
-from onboard.vessel import VesselModel
+from onboard.app.config import ResolvedShip, load_ship
+from onboard.core.path import OffsetPath, build_path
+from onboard.core.schema import ConfigError, to_plain
+from onboard.core.vessel import VesselModel
+from onboard.io.clock import Clock, MonotonicClock, SharedClock
 
 
 def check_report(ship: ResolvedShip) -> list[str]:
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(check_report(ship)))
         return 0
 
-    from onboard.service import ignore_late_signals, install_signal_handlers, run
+    from onboard.app.loop import ignore_late_signals, install_signal_handlers, run
 
     stop = threading.Event()
     install_signal_handlers(stop)

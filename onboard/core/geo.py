@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import pymap3d
 
-from onboard.schema import num
+from onboard.core.schema import num
 
 __all__ = ["GeoDatum", "LocalFrame"]
 

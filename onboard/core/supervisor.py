@@ -14,7 +14,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from onboard.schema import integer, num
+from onboard.core.schema import integer, num
 
 
 class Mode(enum.Enum):

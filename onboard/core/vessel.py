@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from onboard.schema import num
+from onboard.core.schema import num
 
 
 @dataclass(frozen=True)
