@@ -32,9 +32,10 @@ from typing import Any
 import yaml
 
 from bench.table import print_table
-from hil.rig import run_variant, ship_file_for
+from hil.rig import run_variant
 from hil.scenario import load_scenario, resolve_mapping
 from hil.serve import with_speed
+from hil.shipfiles import ship_file_for
 from onboard.core.schema import deep_merge
 
 ROOT = Path(__file__).resolve().parents[1]

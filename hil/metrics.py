@@ -2,7 +2,9 @@
 
 A run is recorded as a :class:`BoatTrace` (one row per control tick plus the boat's reference
 path) and reduced by :func:`compute_metrics` to a :class:`BoatMetrics`. The definitions are
-fixed here, in one place, so that every variant and every boat is scored the same way.
+fixed here, in one place, so that every variant and every boat is scored the same way, by the
+in-process simulator and by the rig alike; the fleet's figures (:func:`formation_metrics`) and
+the fence's (:func:`fence_metrics`) are defined here for the same reason.
 
 CSV layout (written by :meth:`BoatTrace.to_csv`, read by :meth:`BoatTrace.from_csv`): the
 time series go to the given file, one column per field in :data:`SERIES_COLUMNS` order with a
@@ -17,6 +19,7 @@ import math
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -272,8 +275,9 @@ class FormationMetrics:
 def formation_errors(xi_m: FloatArray, live: npt.NDArray[np.bool_] | None = None) -> FloatArray:
     """Formation error of boat j: xi_j minus the mean of xi over the live boats (per tick).
 
-    xi has shape (ticks, boats), xi_j = s_j - a_j (METHOD 6.1-6.2); `live` the same shape (a
-    killed boat is not part of the formation while it is down). A dead boat's error is NaN.
+    xi has shape (ticks, boats), xi_j = s_j - a_j (docs/method.md §6.1-6.2); `live` the same
+    shape (a killed boat is not part of the formation while it is down). A dead boat's error is
+    NaN.
     """
     xi = np.asarray(xi_m, dtype=np.float64)
     mask = np.ones_like(xi, dtype=bool) if live is None else np.asarray(live, dtype=bool)
@@ -312,3 +316,20 @@ def formation_metrics(
             d = np.hypot(x_m[:, i] - x_m[:, j], y_m[:, i] - y_m[:, j])
             min_sep = min(min_sep, float(np.min(d)))
     return FormationMetrics(converge, rms, mx, min_sep)
+
+
+class SignedDistanceArea(Protocol):
+    """An allowed area as the fence figures need it (onboard.core.fence.AllowedArea is one)."""
+
+    def signed_distance(self, x_m: float, y_m: float, /) -> float:
+        """Distance to the boundary [m]: positive inside the allowed area, negative outside."""
+        ...
+
+
+def fence_metrics(area: SignedDistanceArea, x_m: FloatArray, y_m: FloatArray) -> dict[str, float]:
+    """fence_min_margin_m: the smallest true distance inside the boundary over the run
+    (negative: it was outside); fence_breaches: how many times it went outside."""
+    sd = np.array([area.signed_distance(float(a), float(b)) for a, b in zip(x_m, y_m, strict=True)])
+    outside = sd < 0.0
+    entries = int(np.count_nonzero(outside[1:] & ~outside[:-1]) + int(outside[0]))
+    return {"fence_min_margin_m": float(np.min(sd)), "fence_breaches": float(entries)}

@@ -16,18 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.metrics import BoatTrace, compute_metrics, formation_metrics
+from hil.metrics import BoatTrace, compute_metrics, fence_metrics, formation_metrics
 from hil.plant import Plant, PlantState
 from hil.scenario import ResolvedScenario, resolve
+from hil.scoring import fence_area_of
 from onboard.core.autopilot import Autopilot
 from onboard.core.estimate import nav_from_body_state
-from onboard.core.fence import (
-    AllowedArea,
-    FenceGuard,
-    FenceInput,
-    build_area,
-    stopping_distance_m,
-)
+from onboard.core.fence import FenceGuard, FenceInput, stopping_distance_m
 from onboard.core.formation import (
     AlongTrack,
     FormationMember,
@@ -54,25 +49,6 @@ class RunResult:
 
 
 _EXTRA_KEYS = ("beta_hat", "lookahead_m", "u_ref_mps", "psi_r_rad", "v_b_mps", "w", "s_m", "xi_m")
-
-
-def fence_area_of(resolved: ResolvedScenario) -> AllowedArea | None:
-    """The scenario's fence in its local frame (hil.datum), or None without one."""
-    cfg = resolved.config
-    if not cfg.fence.enabled:
-        return None
-    from onboard.core.geo import LocalFrame
-
-    return build_area(cfg.fence, LocalFrame(cfg.hil.datum), resolved.source.parent)
-
-
-def fence_metrics(area: AllowedArea, x_m: np.ndarray, y_m: np.ndarray) -> dict[str, float]:
-    """fence_min_margin_m: the smallest true distance inside the boundary over the run
-    (negative: it was outside); fence_breaches: how many times it went outside."""
-    sd = np.array([area.signed_distance(float(a), float(b)) for a, b in zip(x_m, y_m, strict=True)])
-    outside = sd < 0.0
-    entries = int(np.count_nonzero(outside[1:] & ~outside[:-1]) + int(outside[0]))
-    return {"fence_min_margin_m": float(np.min(sd)), "fence_breaches": float(entries)}
 
 
 def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResult:

@@ -18,8 +18,9 @@ import pytest
 from pymavlink import mavutil
 
 from hil.metrics import compute_metrics
-from hil.rig import load_truth, run_variant, trace_from_truth
+from hil.rig import run_variant
 from hil.scenario import ResolvedScenario, resolve
+from hil.scoring import load_truth, trace_from_truth
 from hil.serve import with_speed
 from hil.sim import run as sim_run
 

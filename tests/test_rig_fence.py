@@ -12,8 +12,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hil.rig import load_truth, run_variant
+from hil.rig import run_variant
 from hil.scenario import ResolvedScenario, load_scenario, resolve_mapping
+from hil.scoring import load_truth
 from hil.serve import with_speed
 from onboard.core.schema import deep_merge
 

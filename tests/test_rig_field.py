@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hil.rig import load_truth, run_variant
+from hil.rig import run_variant
 from hil.scenario import ResolvedScenario, load_scenario, resolve, resolve_mapping
+from hil.scoring import load_truth
 from onboard.core.schema import deep_merge
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 from hil.metrics import formation_errors
-from hil.rig import load_truth, run_variant, trace_from_truth, xi_from_truth
+from hil.rig import run_variant
 from hil.scenario import resolve
+from hil.scoring import load_truth, trace_from_truth, xi_from_truth
 from hil.serve import with_speed
 from onboard.io.records import read_rows
 
