@@ -5,17 +5,18 @@ zones (three polygons, two circles), and a boat moving through it: one `FenceGua
 tick, which evaluates the signed distance now and at the predicted position (and, in the margin
 layer, the release prediction and the station-keeping target). Baseline in the same run: the
 signed distance alone, once. Target on this machine: <= 50 us median per tick.
-Usage: `python -m bench.bench_fence`.
+Usage: `python -m bench.bench_fence [--json PATH]`.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import statistics
 import sys
 import time
 
-from bench.table import print_table
+from bench.table import Row, print_table, write_json
 from onboard.core.fence import (
     AllowedArea,
     Circle,
@@ -46,7 +47,10 @@ def area() -> AllowedArea:
     return AllowedArea([Polygon(outer)], holes)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    args = parser.parse_args(argv)
     a = area()
     guard = FenceGuard(a, FenceConfig(margin_m=20.0, horizon_s=10.0))
     ticks, sd_only = [], []
@@ -67,14 +71,15 @@ def main() -> int:
     med = statistics.median(ticks)
     p99 = ticks[int(0.99 * len(ticks))]
     base = statistics.median(sd_only)
-    ok = print_table(
-        [
-            ("fence tick median [us] (100 vertices, 5 exclusions)", med, ("<=", 50.0)),
-            ("fence tick p99 [us]", p99, None),
-            ("  baseline: one signed distance, median [us]", base, None),
-        ]
-    )
+    rows: list[Row] = [
+        ("fence tick median [us] (100 vertices, 5 exclusions)", med, ("<=", 50.0)),
+        ("fence tick p99 [us]", p99, None),
+        ("  baseline: one signed distance, median [us]", base, None),
+    ]
+    ok = print_table(rows)
     print("targets met" if ok else "TARGETS MISSED")
+    if args.json:
+        write_json(args.json, "bench_fence", rows, ok)
     return 0 if ok else 1
 
 

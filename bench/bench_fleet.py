@@ -11,7 +11,7 @@ Prints, as a table:
 
 Targets on this 2-core machine: 5 boats >= 4x real time, peer-data age median <= 60 ms,
 20 boats complete with no boat falling back. Usage: `python -m bench.bench_fleet [--quick]`
-(--quick: 200 s of the formation instead of 600 s).
+(--quick: 200 s of the formation instead of 600 s; --json PATH: also write the figures as JSON).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from bench.table import Row, print_table
+from bench.table import Row, print_table, write_json
 from hil.rig import run_variant
 from hil.scenario import load_scenario, resolve_mapping
 from onboard.core.schema import deep_merge
@@ -146,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         default=FORMATION_SPEED,
         help="the speed asked of the rig for the formation (the figure is what it achieves)",
     )
+    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     args = parser.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="usv-bench-fleet-"))
     f = formation_run(work, 200.0 if args.quick else None, args.speed)
@@ -168,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     ok = print_table(rows)
     print("formation:", json.dumps(f["formation"]))
     print("targets met" if ok else "TARGETS MISSED")
+    if args.json:
+        write_json(args.json, "bench_fleet", rows, ok, {"formation": f["formation"]})
     return 0 if ok else 1
 
 

@@ -12,7 +12,8 @@ The loop runs SCHED_FIFO (priority 50), as it should on the vessel computer: on 
 the normal scheduler stalls a process for tens of milliseconds now and then.
 
 Targets on this machine: p99 period error <= 2 ms at 50 Hz, median read-to-write <= 2 ms, CPU
-<= 5 % of one core at 20 Hz, rig >= 10x for one boat. Usage: `python -m bench.bench_onboard`.
+<= 5 % of one core at 20 Hz, rig >= 10x for one boat. Usage:
+`python -m bench.bench_onboard [--json PATH]`.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from typing import Any
 
 import yaml
 
-from bench.table import print_table
+from bench.table import Row, print_table, write_json
 from hil.rig import run_variant
 from hil.scenario import load_scenario, resolve_mapping
 from hil.serve import with_speed
@@ -147,12 +148,13 @@ def rig_factor(work: Path) -> float:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--no-records", action="store_true", help="no .tlog or CSV (diagnosis)")
+    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     args = parser.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="usv-bench-"))
     s20 = realtime_run(20.0, work, not args.no_records)
     s50 = realtime_run(50.0, work, not args.no_records)
     rig = rig_factor(work)
-    rows = [
+    rows: list[Row] = [
         ("period error median [ms] @20 Hz", s20.get("period_error_ms_median"), None),
         ("period error p99 [ms] @20 Hz", s20.get("period_error_ms_p99"), None),
         ("period error median [ms] @50 Hz", s50.get("period_error_ms_median"), None),
@@ -166,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     ]
     ok = print_table(rows)
     print("targets met" if ok else "TARGETS MISSED")
+    if args.json:
+        write_json(args.json, "bench_onboard", rows, ok)
     return 0 if ok else 1
 
 

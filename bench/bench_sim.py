@@ -9,7 +9,7 @@ Runs the 300 s straight scenario (`paper-straight.yaml`, variant `recommended`: 
 - where a tick's time goes: path frame, guidance, control laws, the rest.
 
 Targets (issue #2): >= 200x real time, tick median <= 150 us. Usage:
-    python -m bench.bench_sim [--repeat N]
+    python -m bench.bench_sim [--repeat N] [--json PATH]
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from bench.table import Row, write_json
 from hil.plant import Plant, PlantState
 from hil.scenario import ResolvedScenario, resolve
 from hil.sim import run
@@ -123,6 +124,7 @@ def percentile(values: list[float], q: float) -> float:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="runs per figure (best is kept)")
+    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     args = parser.parse_args(argv)
     variants = {r.variant: r for r in resolve(SCENARIO, None)}
     rec, plain = variants["recommended"], variants["plain-los"]
@@ -152,6 +154,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<{width}}  {value:>9}  {target}")
     ok = rt_full >= TARGET_RT_FACTOR and med <= TARGET_TICK_MEDIAN_US
     print("targets met" if ok else "TARGETS MISSED")
+    if args.json:
+        figures: list[Row] = [
+            ("sim real-time factor (recommended, 300 s)", rt_full, (">=", TARGET_RT_FACTOR)),
+            ("baseline: plant alone, same loop", rt_plant, None),
+            ("tick median [us] (recommended)", med, ("<=", TARGET_TICK_MEDIAN_US)),
+            ("tick p99 [us] (recommended)", p99, None),
+            ("baseline: tick median [us] (plain LOS)", statistics.median(ticks_plain), None),
+            ("baseline: tick p99 [us] (plain LOS)", percentile(ticks_plain, 0.99), None),
+            *((f"part: {k} [us]", v, None) for k, v in parts.items()),
+        ]
+        write_json(args.json, "bench_sim", figures, ok)
     return 0 if ok else 1
 
 
