@@ -1,12 +1,13 @@
-"""`usv-hil serve`: the hardware-in-the-loop emulator process (issue #3, DESIGN 3 and 5).
+"""`usv-hil serve`: the hardware-in-the-loop emulator process (issue #3, docs/design.md §3, §5).
 
 It stands in for N boats, the sea and each boat's ArduPilot Rover. Per boat: a pty whose slave
-is linked at ``link_dir/<boat>.pty`` (the onboard process opens it as its flight controller), a
-:class:`~hil.fc_emulator.FlightControllerEmulator`, a :class:`~hil.plant.Plant` with its own
-state, and a :class:`~hil.sensors.SensorSuite`. Simulated time is owned here: the main loop
-steps every plant at ``plant_rate_hz`` and publishes the time in the shared clock file at every
-step; it runs at ``speed_factor`` x wall time and keeps running through every fault (telemetry
-stop, link cut, a dead onboard process). An onboard process gets nothing else from here.
+is linked at ``link_dir/<boat>.pty`` (the onboard process opens it as its flight controller),
+carrying the bytes of a :class:`~hil.boat.SimulatedBoat` (plant, sensors and flight-controller
+emulator, with no I/O of its own) through the link faults (:class:`~hil.faults.FaultyTransport`).
+Simulated time is owned here: the main loop steps every plant at ``plant_rate_hz`` and
+publishes the time in the shared clock file at every step; it runs at ``speed_factor`` x wall
+time and keeps running through every fault (telemetry stop, link cut, a dead onboard process).
+An onboard process gets nothing else from here.
 
 One plant step [t, t + dt), for each boat:
 
@@ -20,8 +21,6 @@ Records, in ``out_dir``: ``truth_<boat>.csv`` at the control rate (:data:`TRUTH_
 row at t holds the state at t and the outputs the flight controller applies from t),
 ``statustext_<boat>.log`` (every STATUSTEXT received: ``t_s<TAB>severity<TAB>src_system<TAB>
 text``, after a header line), and ``serve.json`` (counters and the achieved speed factor).
-Truth is the plant's BODY-ORIGIN state (scoring at the controller's pivot point needs the
-controller's model, which the simulator does not import).
 """
 
 from __future__ import annotations
@@ -39,17 +38,15 @@ from typing import IO, Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from hil.faults import FaultSpec, FaultyTransport
-from hil.fc_emulator import ActuatorOutputs, FlightControllerEmulator, SensorSnapshot
-from hil.hilspec import HilSpec
-from hil.plant import Plant, PlantState
+from hil.boat import TRACKED_VALUES, TRUTH_COLUMNS, SimulatedBoat, forces_from_outputs
+from hil.faults import FaultyTransport
 from hil.scenario import ResolvedScenario
-from hil.sensors import GnssMeasurement, SensorSuite
 from hil.transport import PtyTransport
 from onboard.core.geo import LocalFrame
-from onboard.core.thrusters import ThrusterConfig, normalised_to_forces
 from onboard.io.clock import AckFollower, SharedClockWriter, ack_path_for
 
+# TRACKED_VALUES, TRUTH_COLUMNS and forces_from_outputs are hil.boat's, re-exported: the truth
+# records' layout is part of what `usv-hil serve` writes.
 __all__ = [
     "TRACKED_VALUES",
     "TRUTH_COLUMNS",
@@ -59,42 +56,6 @@ __all__ = [
     "with_speed",
 ]
 
-# NAMED_VALUE_FLOAT names the onboard side sends that the truth records carry (latest value).
-TRACKED_VALUES: tuple[str, ...] = (
-    "psi_d", "u_c", "xte", "u_ref", "state", "peer_rej", "fallbacks", "nbrs",
-)  # fmt: skip
-
-TRUTH_COLUMNS: tuple[str, ...] = (
-    "t_s",
-    "x_m",
-    "y_m",
-    "psi_rad",
-    "u_mps",
-    "v_mps",
-    "r_rad_s",
-    "current_x_mps",
-    "current_y_mps",
-    "T_u_n",  # applied, after the thruster model and the lag
-    "T_r_nm",
-    "throttle",  # what the flight controller's mixer received, [-1, 1]
-    "steering",
-    "left",  # motor outputs after the mixer, [-1, 1] (separate frame: both = throttle)
-    "right",
-    "servo1_us",
-    "servo3_us",
-    "override_active",
-    "mode",  # Rover custom mode: 0 MANUAL, 4 HOLD
-    "gcs_failsafe",
-    "fix_type",  # what GPS_RAW_INT reports now
-    "telemetry_muted",
-    "link_cut",
-    *TRACKED_VALUES,
-)
-
-_STATUSTEXT_CHUNK = 50
-_MAX_STATUSTEXT_CHUNKS = 8
-_FIX_3D = 3
-_HDOP_OK = 0.8
 _LINGER_WALL_S = 0.1
 
 
@@ -133,72 +94,12 @@ def _split_frames(data: bytes) -> list[bytes]:
     return frames
 
 
-def forces_from_outputs(cfg: ThrusterConfig, out: ActuatorOutputs) -> tuple[float, float]:
-    """(T_u [N], T_r [N m]) the thrusters produce for the flight controller's outputs."""
-    if cfg.kind == "skid":
-        # From the motor outputs: t = (l + r)/2, s = (l - r)/2 has |t| + |s| <= 1, so the
-        # thruster model's own mixer gives back exactly these left/right sticks.
-        return normalised_to_forces(cfg, 0.5 * (out.left + out.right), 0.5 * (out.left - out.right))
-    return normalised_to_forces(cfg, out.left, out.steering)
+# --------------------------------------------------------------------------- one boat's I/O
 
 
-class _MessageTap:
-    """The latest NAMED_VALUE_FLOAT values and whole STATUSTEXTs among what the emulator received
-    (its inbox), as a ground station would show them."""
-
-    def __init__(self) -> None:
-        self.values: dict[str, float] = {}
-        self.counters: dict[str, int] = {}
-        self._chunks: dict[tuple[int, int, int], list[str]] = {}
-
-    def _count(self, key: str, n: int = 1) -> None:
-        self.counters[key] = self.counters.get(key, 0) + n
-
-    def take(self, msgs: list[Any]) -> list[tuple[int, int, str]]:
-        """Update the latest values; return completed STATUSTEXTs (severity, src_system, text)."""
-        texts: list[tuple[int, int, str]] = []
-        for msg in msgs:
-            if msg.get_type() == "NAMED_VALUE_FLOAT":
-                name = str(msg.name).rstrip("\x00")
-                if name in TRACKED_VALUES:
-                    self.values[name] = float(msg.value)
-                    self._count("named_value_float")
-            else:
-                text = self._statustext(msg)
-                if text is not None:
-                    texts.append(text)
-        return texts
-
-    def _statustext(self, msg: Any) -> tuple[int, int, str] | None:
-        text = str(msg.text).rstrip("\x00")
-        severity, src = int(msg.severity), int(msg.get_srcSystem())
-        text_id = int(getattr(msg, "id", 0) or 0)
-        self._count("statustext_chunks")
-        if text_id == 0:
-            return severity, src, text
-        # MAVLink 2 chunking: pieces share an id; a piece shorter than 50 bytes ends the text.
-        key = (src, int(msg.get_srcComponent()), text_id)
-        parts = self._chunks.setdefault(key, [])
-        if int(getattr(msg, "chunk_seq", 0) or 0) != len(parts):
-            self._count("statustext_chunks_lost")
-        parts.append(text)
-        if len(text) < _STATUSTEXT_CHUNK or len(parts) >= _MAX_STATUSTEXT_CHUNKS:
-            del self._chunks[key]
-            return severity, src, "".join(parts)
-        if len(self._chunks) > 16:  # senders that never finish their texts
-            self._chunks.pop(next(iter(self._chunks)))
-        return None
-
-
-def _fmt(value: float) -> str:
-    return f"{value:.9g}"
-
-
-# --------------------------------------------------------------------------- one boat
-
-
-class _Boat:
-    """Everything of one simulated boat: link, emulator, plant, sensors, records."""
+class _BoatPort:
+    """One simulated boat with what carries its bytes and records: its pty (through the link
+    faults), its truth CSV and its STATUSTEXT log."""
 
     def __init__(
         self,
@@ -209,34 +110,15 @@ class _Boat:
         out_dir: Path,
         frame: LocalFrame,
     ) -> None:
-        cfg = resolved.config
-        hil: HilSpec = cfg.hil
+        hil = resolved.config.hil
         self.boat_id = boat_id
-        self.thrusters = hil.thrusters
-        self.frame = frame
-        # The actuator lag acts on the forces after the thruster model: the plant's thrust lag.
-        self.plant = Plant(
-            replace(resolved.plant, thrust_lag_s=hil.thrust_lag_s), cfg.current, cfg.wind
-        )
-        ini = cfg.boats[boat_id].initial
-        self.state = PlantState(
-            ini.x_m, ini.y_m, math.radians(ini.psi_deg), ini.u_mps, ini.v_mps, ini.r_rad_s
-        )
-        self.sensors = SensorSuite(replace(hil.sensors, seed=hil.seed + index))
-        self.emulator = FlightControllerEmulator(hil.emulator.emulator_config(hil.thrusters.kind))
-        faults = [f for f in hil.faults if f.applies_to(boat_id)]
-        self.telemetry_stops = [f for f in faults if f.kind == "telemetry_stop"]
-        self.gnss_dropouts = [f for f in faults if f.kind == "gnss_dropout"]
-        self.nan_positions: list[FaultSpec] = sorted(
-            (f for f in faults if f.kind == "nan_position"), key=lambda f: f.at_s or 0.0
-        )
+        self.sim = SimulatedBoat(boat_id, index, resolved, frame)
         self.counters: dict[str, int] = {}
         self.link_path = link_dir / f"{boat_id}.pty"
         self.pty = PtyTransport(self.link_path)
         try:
             rng = np.random.default_rng([hil.seed, index, 0xFA17])
-            self.link = FaultyTransport(self.pty, faults, rng)
-            self.tap = _MessageTap()
+            self.link = FaultyTransport(self.pty, self.sim.faults, rng)
             self.truth: IO[str] = open(  # noqa: SIM115
                 out_dir / f"truth_{boat_id}.csv", "w", encoding="utf-8"
             )
@@ -248,127 +130,26 @@ class _Boat:
         except BaseException:
             self.pty.close()
             raise
-        # Latest sensor values, as the flight controller's EKF would report them.
-        self._lat_deg = math.nan  # no fix yet: NaN goes on the wire as 0, like Rover's 0/0
-        self._lon_deg = math.nan
-        self._vn_mps = 0.0
-        self._ve_mps = 0.0
-        self._yaw_rad = 0.0
-        self._yaw_rate_rad_s = 0.0
-        self.fix_type = 0
-        self._sats = 0
-        self._h_acc_m: float | None = None
-        self._in_dropout = False
-        self._snapshot: SensorSnapshot | None = None
-        self.outputs: ActuatorOutputs | None = None
 
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
-    # ---- per step --------------------------------------------------------------------------
-
     def receive(self, t_s: float) -> None:
         self.link.advance(t_s)
-        data = self.link.read()
-        if data:
-            self.emulator.receive(data, t_s)
-            inbox, self.emulator.inbox = self.emulator.inbox, []
-            for severity, src, text in self.tap.take(inbox):
-                clean = text.replace("\t", " ").replace("\n", " ").replace("\r", " ")
-                self.statustext.write(f"{t_s:.3f}\t{severity}\t{src}\t{clean}\n")
-        self.outputs = self.emulator.outputs(t_s)
-
-    def step(self, t_s: float, dt_s: float) -> None:
-        assert self.outputs is not None
-        T_u, T_r = forces_from_outputs(self.thrusters, self.outputs)
-        self.plant.step(self.state, t_s, dt_s, T_u, T_r)
-
-    def sense(self, t_s: float, current_x_mps: float, current_y_mps: float) -> None:
-        in_dropout = any(f.active(t_s) for f in self.gnss_dropouts)
-        if in_dropout != self._in_dropout:
-            self._in_dropout = in_dropout
-            if in_dropout:
-                self._no_fix()
-            self._count("gnss_dropouts" if in_dropout else "gnss_dropouts_ended")
-        samples = self.sensors.sample(t_s, self.state, current_x_mps, current_y_mps)
-        for fix in samples.fixes:
-            self._on_fix(fix, t_s)
-        if samples.headings:
-            self._yaw_rad = samples.headings[-1].yaw_rad
-            self._snapshot = None
-        if samples.gyros:
-            self._yaw_rate_rad_s = samples.gyros[-1].yaw_rate_rad_s
-            self._snapshot = None
-
-    def _no_fix(self) -> None:
-        # Position and velocity stay as they were: no update, only the quality says so.
-        self.fix_type, self._sats, self._h_acc_m = 0, 0, None
-        self._snapshot = None
-
-    def _on_fix(self, fix: GnssMeasurement, t_s: float) -> None:
-        if self._in_dropout or not fix.fix_ok:
-            self._count("gnss_fixes_withheld")
-            self._no_fix()
-            return
-        lat, lon = self.frame.to_geodetic(fix.north_m, fix.east_m)
-        while self.nan_positions and t_s >= (self.nan_positions[0].at_s or 0.0):
-            self.nan_positions.pop(0)
-            lat = lon = math.nan
-            self._count("nan_positions")
-        self._lat_deg, self._lon_deg = lat, lon
-        self._vn_mps, self._ve_mps = fix.vn_mps, fix.ve_mps
-        self.fix_type, self._sats, self._h_acc_m = _FIX_3D, fix.sats, fix.eph_m
-        self._snapshot = None
-
-    def snapshot(self) -> SensorSnapshot:
-        if self._snapshot is None:
-            fix = self.fix_type >= _FIX_3D
-            self._snapshot = SensorSnapshot(
-                lat_deg=self._lat_deg,
-                lon_deg=self._lon_deg,
-                vn_mps=self._vn_mps,
-                ve_mps=self._ve_mps,
-                yaw_rad=self._yaw_rad,
-                yawspeed_rad_s=self._yaw_rate_rad_s,
-                fix_type=self.fix_type,
-                satellites=self._sats,
-                hdop=_HDOP_OK if fix else None,
-                h_acc_m=self._h_acc_m if fix else None,
-            )
-        return self._snapshot
+        for severity, src, text in self.sim.receive(self.link.read(), t_s):
+            clean = text.replace("\t", " ").replace("\n", " ").replace("\r", " ")
+            self.statustext.write(f"{t_s:.3f}\t{severity}\t{src}\t{clean}\n")
 
     def transmit(self, t_s: float) -> None:
-        self.emulator.muted = any(f.active(t_s) for f in self.telemetry_stops)
-        data = self.emulator.tick(t_s, self.snapshot())
-        for frame in _split_frames(data):
+        for frame in _split_frames(self.sim.transmit(t_s)):
             if not self.link.write(frame):
                 self._count("tx_dropped_frames")
         if not self.link.cut:
             self.pty.flush()  # keep the backlog moving even on steps with nothing new
 
     def record(self, t_s: float, current_x_mps: float, current_y_mps: float) -> None:
-        s, o = self.state, self.outputs
-        assert o is not None
-        values = self.tap.values
-        row = [
-            f"{t_s:.6f}",
-            *(_fmt(v) for v in (s.x_m, s.y_m, s.psi_rad, s.u_mps, s.v_mps, s.r_rad_s)),
-            _fmt(current_x_mps),
-            _fmt(current_y_mps),
-            _fmt(s.T_u_n),
-            _fmt(s.T_r_nm),
-            *(_fmt(v) for v in (o.throttle, o.steering, o.left, o.right)),
-            str(o.servo_us[0]),
-            str(o.servo_us[2]),
-            str(int(o.override_active)),
-            str(o.mode),
-            str(int(o.gcs_failsafe)),
-            str(self.fix_type),
-            str(int(self.emulator.muted)),
-            str(int(self.link.cut)),
-            *(_fmt(values.get(name, math.nan)) for name in TRACKED_VALUES),
-        ]
-        self.truth.write(",".join(row) + "\n")
+        row = self.sim.truth_row(t_s, current_x_mps, current_y_mps, self.link.cut)
+        self.truth.write(row + "\n")
 
     def flush(self) -> None:
         self.truth.flush()
@@ -376,6 +157,7 @@ class _Boat:
 
     def report(self) -> dict[str, Any]:
         pc, fc = self.pty.counters, self.link.counters
+        sim = self.sim.report()
         return {
             "link": str(self.link_path),
             "bytes_in": pc.get("rx_bytes", 0),
@@ -386,12 +168,12 @@ class _Boat:
             + fc.get("tx_corrupted_bytes", 0),
             "garbage_bytes_injected": fc.get("rx_garbage_bytes", 0) + fc.get("tx_garbage_bytes", 0),
             "link_cut_bytes_dropped": fc.get("rx_cut_bytes", 0) + fc.get("tx_cut_bytes", 0),
-            "telemetry_muted_bytes": self.emulator.counters.get("tx_muted_bytes", 0),
-            "serve": dict(self.counters),
+            "telemetry_muted_bytes": sim["telemetry_muted_bytes"],
+            "serve": {**sim["serve"], **self.counters},
             "transport": dict(pc),
             "faults": dict(fc),
-            "tap": dict(self.tap.counters),
-            "emulator": dict(self.emulator.counters),
+            "tap": sim["tap"],
+            "emulator": sim["emulator"],
         }
 
     def close(self) -> None:
@@ -431,7 +213,7 @@ def serve(
     frame = LocalFrame(hil.datum)
 
     clock = SharedClockWriter(clock_path, speed)
-    boats: list[_Boat] = []
+    boats: list[_BoatPort] = []
     t_s = 0.0
     wall0 = time.perf_counter()
     max_lag_s = 0.0
@@ -442,11 +224,11 @@ def serve(
     followers = [AckFollower(ack_path_for(clock_path, b)) for b in cfg.boats]
     try:
         for index, boat_id in enumerate(cfg.boats):
-            boats.append(_Boat(boat_id, index, resolved, link_dir, out_dir, frame))
+            boats.append(_BoatPort(boat_id, index, resolved, link_dir, out_dir, frame))
         clock.publish(0.0)
         Vx, Vy = cfg.current.velocity(0.0)
         for b in boats:
-            b.sense(0.0, Vx, Vy)
+            b.sim.sense(0.0, Vx, Vy)
             b.transmit(0.0)
         if ready is not None:
             ready()
@@ -475,12 +257,12 @@ def serve(
             if k >= n_steps or stop.is_set():
                 break
             for b in boats:
-                b.step(t_s, dt_s)
+                b.sim.step(t_s, dt_s)
             k += 1
             t1_s = k * dt_s
             Vx, Vy = cfg.current.velocity(t1_s)
             for b in boats:
-                b.sense(t1_s, Vx, Vy)
+                b.sim.sense(t1_s, Vx, Vy)
             # Pace: the clock must not show t1 before its wall deadline. Behind by a little:
             # carry on. Behind by more than two control periods (this machine's scheduler stalls
             # every process for up to ~100 ms now and then): pause simulated time instead of
