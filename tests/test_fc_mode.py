@@ -1,87 +1,69 @@
-"""Flight-controller modes: HOLD after a failsafe is taken back, HOLD by an operator is not."""
+"""Flight-controller modes, in memory through the pure tick: HOLD after a failsafe is taken back,
+HOLD by an operator is not."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, cast
 
-from onboard.app.config import load_ship
-from onboard.app.loop import Onboard
+from onboard.app.config import load_ship, tick_setup
 from onboard.core.supervisor import Mode
-from onboard.io.mavlink_link import (
-    ROVER_MODE_HOLD,
-    ROVER_MODE_MANUAL,
-    FlightControllerLink,
-    Heartbeat,
-    StatusText,
-)
+from onboard.core.telemetry import ROVER_MODE_HOLD, ROVER_MODE_MANUAL, StatusText, Telemetry
+from onboard.core.tick import OnboardCore, TickInput, TickResult
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-class FakeLink:
-    """Only what the mode logic touches: the FC heartbeat and what we send back."""
-
-    def __init__(self) -> None:
-        self.last_fc_heartbeat: Heartbeat | None = None
-        self.set_mode_requests: list[int] = []
-        self.texts: list[str] = []
-        self.inbox: list[Any] = []
-
-    def heartbeat(self, mode: int) -> None:
-        self.last_fc_heartbeat = Heartbeat(0.0, 1, 1, 10, 3, 129, mode, 4)
-
-    def send_set_mode(self, mode: int) -> None:
-        self.set_mode_requests.append(mode)
-
-    def send_statustext(self, severity: int, text: str) -> None:
-        self.texts.append(text)
-
-    def poll(self, now_s: float) -> list[Any]:
-        msgs, self.inbox = self.inbox, []
-        return msgs
+def _core() -> OnboardCore:
+    return OnboardCore(tick_setup(load_ship(ROOT / "config" / "single-boat.yaml")))
 
 
-def _onboard() -> tuple[Onboard, FakeLink]:
-    ship = load_ship(ROOT / "config" / "single-boat.yaml")
-    link = FakeLink()
-    return Onboard(ship, cast(FlightControllerLink, link), lambda: 0.0), link
+def _tick(
+    core: OnboardCore, t_s: float, fc_mode: int, extra: tuple[Telemetry, ...] = ()
+) -> TickResult:
+    """A tick on which the FC is alive and something arrived from it."""
+    telemetry = [(None, m) for m in (*extra, StatusText(t_s, 6, "telemetry"))]
+    return core.tick(TickInput(t_s, t_s, True, telemetry, fc_alive=True, fc_mode=fc_mode))
+
+
+def _texts(r: TickResult) -> list[str]:
+    return [text for _, text in r.statustexts]
 
 
 def test_hold_found_at_start_is_a_failsafe_and_manual_is_requested() -> None:
-    onboard, link = _onboard()
-    link.heartbeat(ROVER_MODE_HOLD)  # e.g. we were killed and restarted: Rover went to HOLD
-    why = onboard._fc_mode_problem(10.0)
-    assert why is not None and "waiting for MANUAL" in why
-    assert link.set_mode_requests == [ROVER_MODE_MANUAL]
-    onboard._fc_mode_problem(11.0)  # not again within the request interval
-    assert link.set_mode_requests == [ROVER_MODE_MANUAL]
-    onboard._fc_mode_problem(12.5)
-    assert link.set_mode_requests == [ROVER_MODE_MANUAL] * 2
-    link.heartbeat(ROVER_MODE_MANUAL)
-    assert onboard._fc_mode_problem(13.0) is None
+    core = _core()
+    # e.g. we were killed and restarted: Rover went to HOLD
+    r = _tick(core, 10.0, ROVER_MODE_HOLD)
+    assert r.mode_request == ROVER_MODE_MANUAL
+    assert "USV FC in HOLD: requesting MANUAL" in _texts(r)
+    assert "waiting for MANUAL" in core.supervisor.waiting_for
+    assert _tick(core, 11.0, ROVER_MODE_HOLD).mode_request is None  # not within the interval
+    assert _tick(core, 12.5, ROVER_MODE_HOLD).mode_request == ROVER_MODE_MANUAL
+    r = _tick(core, 13.0, ROVER_MODE_MANUAL)
+    assert r.mode_request is None
+    assert "MANUAL" not in core.supervisor.waiting_for  # now waiting for a fix, not the FC
 
 
 def test_hold_chosen_by_an_operator_while_engaged_is_respected() -> None:
-    onboard, link = _onboard()
-    onboard.supervisor.mode = Mode.ACTIVE
-    link.heartbeat(ROVER_MODE_HOLD)
-    why = onboard._fc_mode_problem(10.0)
-    assert why is not None and "operator has control" in why
-    assert link.set_mode_requests == []
-    onboard.supervisor.mode = Mode.LINK_LOST
-    onboard._fc_mode_problem(20.0)
-    assert link.set_mode_requests == []  # still the operator's, until MANUAL is back
-    link.heartbeat(ROVER_MODE_MANUAL)
-    assert onboard._fc_mode_problem(21.0) is None
+    core = _core()
+    core.supervisor.mode = Mode.ACTIVE
+    r = _tick(core, 10.0, ROVER_MODE_HOLD)
+    assert r.mode_request is None
+    assert "USV FC left MANUAL: operator has control" in _texts(r)
+    assert core.supervisor.mode is Mode.LINK_LOST
+    assert "operator has control" in core.supervisor.reason
+    assert r.command == (0.0, 0.0)  # neutral while the operator has it
+    r = _tick(core, 20.0, ROVER_MODE_HOLD)
+    assert r.mode_request is None  # still the operator's, until MANUAL is back
+    _tick(core, 21.0, ROVER_MODE_MANUAL)
+    r = _tick(core, 25.0, ROVER_MODE_HOLD)
+    assert r.mode_request == ROVER_MODE_MANUAL  # MANUAL came back: a later HOLD is a failsafe's
 
 
 def test_hold_right_after_the_fcs_own_failsafe_report_is_taken_back() -> None:
-    onboard, link = _onboard()
-    onboard.supervisor.mode = Mode.ACTIVE
-    link.inbox.append(StatusText(10.0, 4, "GCS Failsafe"))
-    onboard._ingest(10.0)
-    link.heartbeat(ROVER_MODE_HOLD)
-    why = onboard._fc_mode_problem(10.5)
-    assert why is not None and "waiting for MANUAL" in why
-    assert link.set_mode_requests == [ROVER_MODE_MANUAL]
+    core = _core()
+    core.supervisor.mode = Mode.ACTIVE
+    _tick(core, 10.0, ROVER_MODE_MANUAL, (StatusText(10.0, 4, "GCS Failsafe"),))
+    r = _tick(core, 10.5, ROVER_MODE_HOLD)
+    assert "USV FC left MANUAL: operator has control" not in _texts(r)
+    assert r.mode_request == ROVER_MODE_MANUAL
+    assert "waiting for MANUAL" in core.supervisor.reason

@@ -10,7 +10,7 @@ remaining 120 s of the run.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -18,10 +18,24 @@ import pytest
 from onboard.app.config import load_ship
 from onboard.app.loop import FcTimeMap, Onboard
 from onboard.io.mavlink_link import Attitude, FlightControllerLink
-from tests.test_fc_mode import FakeLink
 
 ROOT = Path(__file__).resolve().parents[1]
 PERIOD_S = 0.05
+
+
+class FakeLink:
+    """Only what the loop's gather step reads: the polled messages and the FC's liveness."""
+
+    def __init__(self) -> None:
+        self.inbox: list[Any] = []
+        self.last_fc_heartbeat = None
+
+    def poll(self, now_s: float) -> list[Any]:
+        msgs, self.inbox = self.inbox, []
+        return msgs
+
+    def fc_alive(self, now_s: float) -> bool:
+        return True
 
 
 def _attitude(t_boot_s: float) -> Attitude:
@@ -42,7 +56,7 @@ def _heading_late_after_a_stall(stall_s: float, with_loop_clock: bool) -> tuple[
     def tick(t_s: float) -> None:
         now[0] = t_s
         link.inbox = [_attitude(t_s)]
-        onboard._ingest(t_s)
+        onboard.core.tick(onboard.gather(t_s))
 
     for k in range(100):
         tick(k * PERIOD_S)
@@ -50,7 +64,7 @@ def _heading_late_after_a_stall(stall_s: float, with_loop_clock: bool) -> tuple[
     resumed_s = 5.0 + stall_s
     now[0] = resumed_s
     link.inbox = [_attitude(t) for t in np.arange(5.0, resumed_s, 0.025)]
-    onboard._ingest(5.0)
+    onboard.core.tick(onboard.gather(5.0))
     late = [onboard.estimator.counters().heading_late]
     for k in range(1, 201):
         tick(resumed_s + k * PERIOD_S)

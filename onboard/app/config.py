@@ -22,11 +22,13 @@ from onboard.core.fence import AllowedArea, FenceConfig, FenceError, build_area,
 from onboard.core.formation import FormationSpec, Slot, check_offsets_feasible
 from onboard.core.geo import GeoDatum, LocalFrame
 from onboard.core.path import OffsetPath, PathSpec, build_path
+from onboard.core.path import Path as Track
 from onboard.core.schema import ConfigError, build, integer, load_yaml_file, num
 from onboard.core.supervisor import FailsafeConfig
 from onboard.core.thrusters import ThrusterConfig, achievable_limits
+from onboard.core.tick import TickSetup
 from onboard.core.vessel import VesselParams
-from onboard.io.mavlink_link import LinkConfig
+from onboard.io.link_config import LinkConfig
 from onboard.io.peers import ZenohConfig
 
 
@@ -342,4 +344,33 @@ def _resolve_fleet(
         slots[cfg.boat_id],
         formation.listens_to()[cfg.boat_id],
         spec,
+    )
+
+
+def tick_setup(ship: ResolvedShip) -> TickSetup:
+    """The tick's view of a ship file."""
+    cfg = ship.config
+    reference = build_path(ship.path)
+    own_path: Track = (
+        OffsetPath(reference, ship.lateral_offset_m) if ship.lateral_offset_m else reference
+    )
+    fleet = ship.fleet
+    return TickSetup(
+        boat_id=cfg.boat_id,
+        vessel=ship.vessel,
+        path=own_path,
+        autopilot=ship.autopilot,
+        estimator=cfg.estimator,
+        failsafe=cfg.failsafe,
+        thrusters=cfg.thrusters,
+        frame=ship.frame,
+        mission_speed_at=ship.mission.speed_at,
+        command_rate_hz=cfg.link.command_rate_hz,
+        status_rate_hz=cfg.loop.status_rate_hz,
+        heading_report_rate_hz=cfg.loop.heading_report_rate_hz,
+        resume_manual_from_hold=cfg.link.resume_manual_from_hold,
+        fence=ship.fence,
+        fence_area=ship.fence_area,
+        publish_rate_hz=fleet.zenoh.publish_rate_hz if fleet is not None else 10.0,
+        record=cfg.records.csv,
     )

@@ -1,8 +1,10 @@
-"""usv-onboard's shell: the fixed-rate loop that joins the link, the estimator and the autopilot.
+"""usv-onboard's shell: the fixed-rate loop around the pure tick (docs/design.md §2).
 
-One tick (METHOD 7, DESIGN 2): drain the flight-controller link, feed the estimator, decide the
-failsafe state, run the autopilot when engaged, command thrust (or neutral), report, record.
-Everything that does I/O or reads a clock is here or in an adapter; the pieces it calls are pure.
+Each tick the loop gathers the input (the flight-controller link drained and timed, the fleet
+link's payloads, the loop and fleet times), calls `onboard.core.tick.OnboardCore.tick`, and
+applies what it returns: the stick command, mode request, STATUSTEXTs, named values, the fleet
+sample, the record row and the log lines. Everything that does I/O or reads a clock is here or
+in an adapter.
 
 Deadline scheduling: tick k is due at t0 + k T on the loop clock, so the rate does not drift. A
 tick that starts a period or more late is an overrun: counted, reported, and the missed ticks are
@@ -25,61 +27,24 @@ from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
-from onboard.app.config import ResolvedShip
-from onboard.core.autopilot import Autopilot, TickOutput
-from onboard.core.coordinator import Coordinator, CoordinatorOutput
-from onboard.core.estimator import GnssFix, GyroSample, HeadingSample, StateEstimator
-from onboard.core.fence import LAYER_RANK, FenceGuard, FenceInput, FenceState, stopping_distance_m
-from onboard.core.path import OffsetPath, build_path
-from onboard.core.path import Path as Track
-from onboard.core.peer_codec import StatusFlags
+from onboard.app.config import ResolvedShip, tick_setup
+from onboard.core.coordinator import Coordinator
+from onboard.core.estimator import StateEstimator
+from onboard.core.path import build_path
 from onboard.core.peer_table import PeerTable
-from onboard.core.supervisor import Health, Mode, Supervisor, Transition
-from onboard.core.thrusters import forces_to_normalised, normalised_to_forces
-from onboard.core.vessel import VesselModel
+from onboard.core.supervisor import Supervisor
+from onboard.core.tick import RECORD_COLUMNS, OnboardCore, TickInput, TickResult
 from onboard.io.clock import Clock
 from onboard.io.fleet_agent import FleetAgent
-from onboard.io.mavlink_link import (
-    ROVER_MODE_HOLD,
-    ROVER_MODE_MANUAL,
-    Attitude,
-    FlightControllerLink,
-    GlobalPosition,
-    GpsRaw,
-    StatusText,
-)
+from onboard.io.mavlink_link import Attitude, FlightControllerLink, GlobalPosition
 from onboard.io.peers import FleetLink, new_boot_epoch
 from onboard.io.records import CsvRecord, new_run_dir, prune_runs
 from onboard.io.sdnotify import SdNotify, ServiceNotifier
 
 log = logging.getLogger("usv.onboard")
 
-# MAV_SEVERITY values (MAVLink common.xml).
-SEVERITY_EMERGENCY = 0
-SEVERITY_WARNING = 4
-SEVERITY_NOTICE = 5
-SEVERITY_INFO = 6
-
-# GLOBAL_POSITION_INT's velocity belongs to a GPS_RAW_INT fix only if sent within this of it;
-# an older one (its frame lost on a lossy link) would feed the filter a stale velocity.
-_VELOCITY_PAIRING_S = 0.12
-# Peer samples rejected since the last report are logged at most this often (loop time).
-_REJECTION_LOG_INTERVAL_S = 30.0
-# Asking the flight controller for MANUAL again after HOLD, at most this often.
-_MODE_REQUEST_INTERVAL_S = 2.0
-# A mode change this soon after the FC reported a failsafe was the failsafe's doing.
-_FC_FAILSAFE_MEMORY_S = 10.0
 # How often a long run re-applies the records size cap (loop time).
 _PRUNE_INTERVAL_S = 600.0
-
-RECORD_COLUMNS = (
-    "t_s", "fleet_time_s", "mode", "x_m", "y_m", "psi_rad", "u_mps", "v_b_mps", "r_rad_s",
-    "vg_x_mps", "vg_y_mps", "current_x_mps", "current_y_mps", "w", "x_e_m", "y_e_m",
-    "psi_d_rad", "psi_r_rad", "beta_hat", "lookahead_m", "u_ref_mps", "surge_force_n",
-    "yaw_moment_nm", "throttle", "steering", "fix_age_s", "overruns",
-    "s_m", "u_c_mps", "coordination_error_m", "neighbours_live", "fleet_split",
-    "fence_layer", "fence_margin_m",
-)  # fmt: skip
 
 
 class FcTimeMap:
@@ -120,8 +85,12 @@ class FcTimeMap:
         return min(boot_s + offset, rx_s)
 
 
+_LOG_LEVEL = {0: logging.CRITICAL, 1: logging.CRITICAL, 2: logging.CRITICAL, 3: logging.ERROR,
+              4: logging.WARNING, 5: logging.INFO, 6: logging.INFO}  # fmt: skip
+
+
 class Onboard:
-    """The composition of one boat's autopilot around its flight-controller link."""
+    """The shell around one boat's tick: gathers its input, applies its output."""
 
     def __init__(
         self,
@@ -133,426 +102,103 @@ class Onboard:
         loop_time_s: Callable[[], float] | None = None,
     ) -> None:
         self.ship = ship
-        # The loop clock, read when the link has been read (None: the tick's time stands in).
-        self.loop_time_s = loop_time_s
-        cfg = ship.config
-        self.cfg = cfg
+        self.cfg = ship.config
         self.link = link
         self.fleet_time_s = fleet_time_s
+        # The loop clock, read when the link has been read (None: the tick's time stands in).
+        self.loop_time_s = loop_time_s
         self.recorder = recorder
         self.fleet = fleet
-        self.vessel = VesselModel(ship.vessel)
-        reference = build_path(ship.path)
-        own_path: Track = (
-            OffsetPath(reference, ship.lateral_offset_m) if ship.lateral_offset_m else reference
-        )
-        self.autopilot = Autopilot(self.vessel, own_path, ship.autopilot)
-        self.fence = (
-            FenceGuard(ship.fence_area, ship.fence) if ship.fence_area is not None else None
-        )
-        self._fence_state: FenceState | None = None
-        self._last_alarm_s = -math.inf
-        self._formation: CoordinatorOutput | None = None
-        self._last_out: TickOutput | None = None
-        self._last_rejection_log_s = -math.inf
-        self._logged_rejections: dict[str, int] = {}
-        est_cfg = cfg.estimator
-        lag = ship.autopilot.control.thrust_lag
-        if est_cfg.thrust_lag_s is None and lag.enabled:
-            # One belief about the actuators: the controller's modelled lag (METHOD 5.6).
-            est_cfg = dataclasses.replace(est_cfg, thrust_lag_s=lag.tau_c_s)
-        self.estimator = StateEstimator(self.vessel, est_cfg)
-        self.supervisor = Supervisor(cfg.failsafe)
-        self.period_s = 1.0 / cfg.loop.rate_hz
-        self.overruns = 0
-        self._applied = (0.0, 0.0)  # thrust actually commanded, for the estimator's prediction
-        self._last_rx_s: float | None = None  # any valid message from the flight controller
-        self._last_msg_s = -math.inf  # loop time of the newest timed FC message fed so far
-        self._predicted_s = -math.inf  # the estimator's time
+        self.core = OnboardCore(tick_setup(ship), fleet.coordinator if fleet is not None else None)
+        self.period_s = 1.0 / self.cfg.loop.rate_hz
         self._fc_time = FcTimeMap()
         self._read_done = time.perf_counter()
         self.read_to_write_s = math.nan  # newest telemetry read -> command written, this tick
-        self._last_fix_s: float | None = None
-        self._last_fix_key: tuple[int, float, float] | None = None
-        self._last_velocity: tuple[float, float, float] | None = None  # (t_s, vn, ve)
-        self._fix_reason = "no fix yet"
-        self._last_heartbeat_s = -math.inf
-        self._last_status_s = -math.inf
-        self._last_heading_report_s = -math.inf
-        self._last_command_s = -math.inf
-        self._last_wait_log_s = -math.inf
-        # Flight-controller mode: who put it out of MANUAL decides whether we ask for it back.
-        self._operator_has_control = False
-        self._last_mode_request_s = -math.inf
-        self._last_fc_failsafe_s = -math.inf  # the FC's own "... Failsafe" STATUSTEXT
 
-    # ---- inputs ----------------------------------------------------------------------------
+    @property
+    def estimator(self) -> StateEstimator:
+        return self.core.estimator
 
-    def _ingest(self, now_s: float) -> None:
-        """Feed what arrived to the estimator in order, each message at the time it was sent.
+    @property
+    def supervisor(self) -> Supervisor:
+        return self.core.supervisor
 
-        After a stall (ours, or the machine's) a poll returns a backlog; stamping it all with the
-        poll's time would compare old headings with the present and gate them out. The flight
-        controller's time_boot_ms, mapped onto the loop clock (`FcTimeMap`), times each one.
+    @property
+    def overruns(self) -> int:
+        return self.core.overruns
+
+    @overruns.setter
+    def overruns(self, n: int) -> None:
+        self.core.overruns = n
+
+    def gather(self, now_s: float, on_time: bool = True) -> TickInput:
+        """This tick's input: the link drained, each message timed by the FC's clock.
+
+        The messages were read at the clock reading after the poll, never the tick's own time,
+        which a stall between reading the clock and reading the link (SIGSTOP, swap, the
+        scheduler) leaves older than messages sent meanwhile (`FcTimeMap`).
         """
         msgs = self.link.poll(now_s)
         self._read_done = time.perf_counter()
-        # When the messages were read: the clock after the poll, never the tick's own time,
-        # which a stall between reading the clock and reading the link (SIGSTOP, swap, the
-        # scheduler) leaves older than messages sent meanwhile.
         rx_s = max(self.loop_time_s(), now_s) if msgs and self.loop_time_s is not None else now_s
-        if msgs:
-            self._last_rx_s = now_s
-        # A frame can arrive a tick late (a damaged length byte holds the scanner until it is
-        # filled); it keeps its own time, older than the filter's, and the estimator's latency
-        # compensation takes it from there. Stamping it "now" compared old headings with the
-        # present and gated them out in turns.
-        t_msg = self._last_msg_s
-        for msg in msgs:
-            if isinstance(msg, Attitude | GlobalPosition):
-                # Not after this tick's time: the estimator is advanced to now_s, not beyond.
-                t_msg = max(min(self._fc_time.to_loop(msg.time_boot_ms, rx_s), now_s), t_msg)
-            if isinstance(msg, Attitude):
-                self._predict_to(t_msg)
-                self.estimator.update_heading(HeadingSample(t_msg, msg.yaw_rad))
-                self.estimator.update_gyro(GyroSample(t_msg, msg.yawspeed_rad_s))
-            elif isinstance(msg, GlobalPosition):
-                # The fix's velocity (ArduPilot: its EKF's); GPS_RAW_INT carries the quality.
-                self._last_velocity = (t_msg, msg.vn_mps, msg.ve_mps)
-            elif isinstance(msg, GpsRaw):
-                self._predict_to(t_msg)
-                self._on_gps_raw(t_msg, msg)
-            elif isinstance(msg, StatusText):
-                log.info("flight controller: %s", msg.text)
-                if "failsafe" in msg.text.lower() and "cleared" not in msg.text.lower():
-                    self._last_fc_failsafe_s = now_s
-        self._last_msg_s = t_msg
-        self._predict_to(now_s)
-
-    def _predict_to(self, t_s: float) -> None:
-        """Advance the estimator (never backwards: older samples are its latency compensation)."""
-        if t_s > self._predicted_s:
-            self.estimator.predict(t_s, *self._applied)
-            self._predicted_s = t_s
-
-    def _on_gps_raw(self, now_s: float, msg: GpsRaw) -> None:
-        key = (msg.time_usec, msg.lat_deg, msg.lon_deg)
-        if key == self._last_fix_key:
-            return  # the same fix again: feeding it twice would double its weight
-        self._last_fix_key = key
-        fix_ok = msg.fix_type >= self.cfg.failsafe.min_fix_type
-        if not fix_ok:
-            self._fix_reason = f"fix type {msg.fix_type} < {self.cfg.failsafe.min_fix_type}"
-            return
-        north, east = self.ship.frame.to_ned(msg.lat_deg, msg.lon_deg)
-        vel = self._last_velocity
-        if vel is not None and abs(vel[0] - now_s) <= _VELOCITY_PAIRING_S:
-            vn, ve = vel[1], vel[2]
-        elif msg.vel_mps is not None and msg.cog_rad is not None:
-            # GLOBAL_POSITION_INT of this fix lost: the raw fix's own speed and course.
-            vn, ve = msg.vel_mps * math.cos(msg.cog_rad), msg.vel_mps * math.sin(msg.cog_rad)
-        else:
-            vn = ve = math.nan  # position only: the estimator rejects the velocity part
-        sats = msg.satellites_visible if msg.satellites_visible != 255 else 0
-        fix = GnssFix(now_s, north, east, vn, ve, True, msg.h_acc_m, sats)
-        if self.estimator.update_gnss(fix):
-            self._last_fix_s = now_s
-            self._fix_reason = f"no usable fix for {self.cfg.failsafe.gnss_timeout_s:g} s"
-        else:
-            self._fix_reason = "fix rejected by the estimator"
-
-    def _health(self, now_s: float, on_time: bool) -> Health:
-        """Every cause judged on its own; the supervisor ranks them (link first)."""
-        fs = self.cfg.failsafe
-        reasons = []
-        link_ok = self._last_rx_s is not None and now_s - self._last_rx_s <= fs.link_timeout_s
-        if not link_ok:
-            reasons.append("no telemetry")
-        elif not self.link.fc_alive(now_s):
-            link_ok = False
-            reasons.append("no flight-controller heartbeat")
-        elif (why_mode := self._fc_mode_problem(now_s)) is not None:
-            link_ok = False  # our commands would not reach the thrusters
-            reasons.append(why_mode)
-        gnss_ok = self._last_fix_s is not None and now_s - self._last_fix_s <= fs.gnss_timeout_s
-        if not gnss_ok:
-            reasons.append(self._fix_reason)
-        estimator_ok, why = self.estimator.healthy(now_s)
-        if not estimator_ok:
-            reasons.append(why)
-        if not on_time:
-            reasons.append("loop stalled past overrun_fault_s")
-        blocker = ""
-        fs_state = self._fence_state
-        if self.fence is not None and (fs_state is None or fs_state.margin_m < 0.0):
-            blocker = (
-                "no position yet to check the fence"
-                if fs_state is None
-                else f"{-fs_state.margin_m:.0f} m outside the fence"
+        timed = [
+            (
+                self._fc_time.to_loop(m.time_boot_ms, rx_s)
+                if isinstance(m, Attitude | GlobalPosition)
+                else None,
+                m,
             )
-        reason = reasons[0] if reasons else ""
-        return Health(link_ok, gnss_ok, estimator_ok, on_time, reason, blocker)
-
-    def _fc_mode_problem(self, now_s: float) -> str | None:
-        """None when the FC is in MANUAL (our overrides drive it), else why not, after asking
-        for MANUAL back when a failsafe, not an operator, put it in HOLD."""
+            for m in msgs
+        ]
         hb = self.link.last_fc_heartbeat
-        if hb is None or hb.custom_mode == ROVER_MODE_MANUAL:
-            self._operator_has_control = False
-            return None
-        fc_failsafe = now_s - self._last_fc_failsafe_s <= _FC_FAILSAFE_MEMORY_S
-        if self.supervisor.engaged and not fc_failsafe:
-            # It left MANUAL while we were in control, with no failsafe of its own: someone chose.
-            self._operator_has_control = True
-            log.warning(
-                "flight controller left MANUAL (mode %d): operator has control", hb.custom_mode
-            )
-            self.link.send_statustext(SEVERITY_WARNING, "USV FC left MANUAL: operator has control")
-        if (
-            hb.custom_mode == ROVER_MODE_HOLD
-            and self.cfg.link.resume_manual_from_hold
-            and not self._operator_has_control
-            and now_s - self._last_mode_request_s >= _MODE_REQUEST_INTERVAL_S
-        ):
-            log.info("flight controller in HOLD after a failsafe: requesting MANUAL")
-            self.link.send_statustext(SEVERITY_NOTICE, "USV FC in HOLD: requesting MANUAL")
-            self.link.send_set_mode(ROVER_MODE_MANUAL)
-            self._last_mode_request_s = now_s
-        owner = "operator has control" if self._operator_has_control else "waiting for MANUAL"
-        return f"flight controller in mode {hb.custom_mode}, not MANUAL ({owner})"
-
-    # ---- one tick --------------------------------------------------------------------------
-
-    def step(self, now_s: float, on_time: bool = True) -> None:
-        self._ingest(now_s)
-        if self.fence is not None:
-            self._update_fence(now_s)
-        health = self._health(now_s, on_time)
-        transition = self.supervisor.update(now_s, health)
-        if self.supervisor.mode is Mode.STARTING and now_s - self._last_wait_log_s >= 5.0:
-            log.info("starting: waiting for %s", self.supervisor.waiting_for)
-            self.link.send_statustext(SEVERITY_INFO, f"USV starting: {self.supervisor.waiting_for}")
-            self._last_wait_log_s = now_s
-        if transition is not None:
-            self._announce(transition)
-            if transition.new is Mode.ACTIVE:
-                nav = self.estimator.nav()
-                if nav is not None:
-                    self.autopilot.reset(nav)  # back onto the path from wherever we are now
-        out: TickOutput | None = None
-        throttle = steering = 0.0
+        peers = None
         t_fleet_s = self.fleet_time_s()
-        u_mission = self.ship.mission.speed_at(t_fleet_s)
-        self._formation = None
         if self.fleet is not None:
-            self.fleet.receive(t_fleet_s)
-        nav = self.estimator.nav() if self.supervisor.engaged else None
-        if nav is not None:
-            if self.fleet is not None:
-                # METHOD 6.2: the slot's speed reference from the live neighbours.
-                self._formation = self.fleet.coordinator.update(t_fleet_s, nav, u_mission)
-                u_mission = self._formation.formation.u_own_mps
-                self._announce_fleet(now_s)
-            fence_cmd = self._fence_state.command if self._fence_state is not None else None
-            out = self.autopilot.tick(nav, now_s, u_mission, fence_cmd)
-            if out.path_complete:
-                done = self.supervisor.complete(now_s)
-                if done is not None:
-                    self._announce(done)
-            else:
-                throttle, steering, _ = forces_to_normalised(
-                    self.cfg.thrusters, out.surge_force_n, out.yaw_moment_nm
-                )
-        self._last_out = out
-        self._command(now_s, throttle, steering)
-        if self.fleet is not None:
-            self.fleet.send(t_fleet_s, self.estimator.nav(), self._status_flags())
-        self._report(now_s, out)
-        if self.recorder is not None:
-            self._record(now_s, out, throttle, steering)
-
-    def _update_fence(self, now_s: float) -> None:
-        """The fence's layer from the estimated state; announced on entry and exit."""
-        assert self.fence is not None
-        nav = self.estimator.nav()
-        if nav is None:
-            return
-        p = self.ship.vessel
-        reverse_n = self.ship.autopilot.control.limits.max_reverse_surge_force_n or 1.0
-        stop_m = stopping_distance_m(
-            max(nav.u_mps, 0.0), p.mass.m11, p.damping.d11, p.input.b11, reverse_n
-        )
-        frame = self.autopilot.path.frame(self.autopilot.w)
-        f = FenceInput(
-            nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, nav.current_x_mps, nav.current_y_mps,
-            stop_m, frame.gamma_p_rad, self.ship.mission.speed_at(self.fleet_time_s()),
+            peers = self.fleet.link.take()
+        return TickInput(
+            now_s, t_fleet_s, on_time, timed, self.link.fc_alive(now_s),
+            hb.custom_mode if hb is not None else None, peers,
         )  # fmt: skip
-        old = self._fence_state.layer if self._fence_state is not None else "clear"
-        state = self._fence_state = self.fence.update(f)
-        if state.layer != old and self.supervisor.mode is not Mode.STARTING:
-            worse = LAYER_RANK[state.layer] > LAYER_RANK[old]
-            text = f"fence: {state.layer} (margin {state.margin_m:+.0f} m)"
-            if state.layer == "clear":
-                text = f"fence: clear, leaving {old}"
-            log.log(logging.WARNING if worse else logging.INFO, "%s", text)
-            self.link.send_statustext(SEVERITY_WARNING if worse else SEVERITY_NOTICE, f"USV {text}")
-        if state.layer == "give-up" and now_s - self._last_alarm_s >= 10.0:
-            # Loud: repeated, at the highest severity, until someone comes.
-            self._last_alarm_s = now_s
-            why = f"USV FENCE GIVE-UP {-state.margin_m:.0f} m OUT: NEUTRAL"
-            log.critical("%s", why)
-            self.link.send_statustext(SEVERITY_EMERGENCY, why)
 
-    def _status_flags(self) -> StatusFlags:
-        mode = self.supervisor.mode
-        flags = StatusFlags(0)
-        if self.supervisor.engaged:
-            flags |= StatusFlags.ENGAGED
-        elif mode is Mode.PATH_COMPLETE:
-            flags |= StatusFlags.PATH_COMPLETE
-        else:
-            flags |= StatusFlags.FAILSAFE  # starting, a failsafe, stopping: not in formation
-        if self._formation is not None and self._formation.formation.fallback:
-            flags |= StatusFlags.FALLBACK
-        if self._fence_state is not None and self._fence_state.command is not None:
-            flags |= StatusFlags.FENCE_HOLD
-        return flags
-
-    def _announce_fleet(self, now_s: float) -> None:
-        assert self.fleet is not None
-        if now_s - self._last_rejection_log_s >= _REJECTION_LOG_INTERVAL_S:
-            counts = self.fleet.coordinator.rejections()
-            if counts != self._logged_rejections:
-                log.warning("fleet: rejected peer samples so far %s", json.dumps(counts))
-                self._logged_rejections = counts
-            self._last_rejection_log_s = now_s
-        for event in self.fleet.coordinator.take_events():
-            log.log(logging.WARNING if event.warning else logging.INFO, "%s", event.text)
-            severity = SEVERITY_WARNING if event.warning else SEVERITY_NOTICE
-            self.link.send_statustext(severity, f"USV {event.text}")
-
-    def _command(self, now_s: float, throttle: float, steering: float) -> None:
-        """Thrust (or neutral, in every safe state) at the link's command rate."""
-        if now_s - self._last_command_s >= 1.0 / self.cfg.link.command_rate_hz - 1e-6:
+    def apply(self, result: TickResult) -> None:
+        """Send, say, record what the tick decided (the command first: it is the hot path)."""
+        if result.command is not None:
+            throttle, steering = result.command
             for _ in range(self.cfg.link.command_copies):
                 self.link.send_command(throttle, steering)
             self.read_to_write_s = time.perf_counter() - self._read_done
-            self._last_command_s = now_s
-            self._applied = normalised_to_forces(self.cfg.thrusters, throttle, steering)
-
-    def _report(self, now_s: float, out: TickOutput | None) -> None:
-        if now_s - self._last_heartbeat_s >= 1.0:
+        for line in result.log:
+            log.log(_LOG_LEVEL.get(line.severity, logging.DEBUG), "%s", line.text)
+        if result.mode_request is not None:
+            self.link.send_set_mode(result.mode_request)
+        for severity, text in result.statustexts:
+            self.link.send_statustext(severity, text)
+        if result.heartbeat:
             self.link.send_heartbeat()
-            self._last_heartbeat_s = now_s
-        boot_ms = int(now_s * 1000.0) & 0xFFFFFFFF
-        loop = self.cfg.loop
-        heading_due = (
-            loop.heading_report_rate_hz > 0.0
-            and now_s - self._last_heading_report_s >= 1.0 / loop.heading_report_rate_hz - 1e-6
-        )
-        if out is not None and heading_due:
-            self.link.send_named_float("psi_d", out.psi_d_rad, boot_ms)
-            # The speed reference this boat holds (u_c in formation): the rig scores against it.
-            self.link.send_named_float("u_c", out.u_mission_mps, boot_ms)
-            self._last_heading_report_s = now_s
-        if now_s - self._last_status_s >= 1.0 / loop.status_rate_hz - 1e-6:
-            self._last_status_s = now_s
-            self.link.send_named_float(
-                "state", float(list(Mode).index(self.supervisor.mode)), boot_ms
-            )
-            if out is not None:
-                self.link.send_named_float("xte", out.y_e_m, boot_ms)
-                self.link.send_named_float("u_ref", out.u_ref_mps, boot_ms)
-            if self.fleet is not None:
-                # Fleet health for any ground station (and the rig's metrics).
-                co = self.fleet.coordinator
-                rejected = float(sum(co.rejections().values()))
-                self.link.send_named_float("peer_rej", rejected, boot_ms)
-                self.link.send_named_float("fallbacks", float(co.fallbacks), boot_ms)
-                self.link.send_named_float("nbrs", float(len(co.live)), boot_ms)
+        for name, value in result.named_values:
+            self.link.send_named_float(name, value, result.time_boot_ms)
+        if result.fleet_sample is not None and self.fleet is not None:
+            self.fleet.link.publish(result.fleet_sample)
+        if result.record is not None and self.recorder is not None:
+            self.recorder.row(list(result.record))
 
-    def _announce(self, tr: Transition) -> None:
-        if tr.new is Mode.ESTIMATOR_FAULT:
-            log.warning("estimator counters at fault: %s", self.estimator.counters())
-        severity = (
-            SEVERITY_NOTICE if tr.new in (Mode.ACTIVE, Mode.PATH_COMPLETE) else SEVERITY_WARNING
-        )
-        log.log(
-            logging.INFO if severity == SEVERITY_NOTICE else logging.WARNING,
-            "state %s -> %s: %s",
-            tr.old.value,
-            tr.new.value,
-            tr.reason,
-        )
-        self.link.send_statustext(severity, f"USV {tr.text()}")
-
-    def _record(
-        self, now_s: float, out: TickOutput | None, throttle: float, steering: float
-    ) -> None:
-        nav = self.estimator.nav()
-        nan = math.nan
-        n = (
-            (nav.x_m, nav.y_m, nav.psi_rad, nav.u_mps, nav.v_b_mps, nav.r_rad_s,
-             nav.vg_x_mps, nav.vg_y_mps, nav.current_x_mps, nav.current_y_mps)
-            if nav is not None else (nan,) * 10
-        )  # fmt: skip
-        o = (
-            (out.w, out.x_e_m, out.y_e_m, out.psi_d_rad, out.psi_r_rad, out.beta_hat,
-             out.lookahead_m, out.u_ref_mps, out.surge_force_n, out.yaw_moment_nm)
-            if out is not None else (nan,) * 10
-        )  # fmt: skip
-        fix_age = nan if self._last_fix_s is None else now_s - self._last_fix_s
-        fo = self._formation
-        f = (
-            (f"{fo.along.s_m:.3f}", f"{fo.formation.u_c_mps:.4f}", f"{fo.formation.e_m:.4g}",
-             len(fo.neighbours_live), int(fo.split))
-            if fo is not None else ("nan", "nan", "nan", 0, 0)
-        )  # fmt: skip
-        fs = self._fence_state
-        fence = (fs.layer, f"{fs.margin_m:.2f}") if fs is not None else ("none", "nan")
-        assert self.recorder is not None
-        self.recorder.row(
-            [f"{now_s:.3f}", f"{self.fleet_time_s():.3f}", self.supervisor.mode.value,
-             *(f"{v:.6g}" for v in n), *(f"{v:.6g}" for v in o),
-             f"{throttle:.4f}", f"{steering:.4f}", f"{fix_age:.3f}", self.overruns, *f, *fence]
-        )  # fmt: skip
+    def step(self, now_s: float, on_time: bool = True) -> None:
+        self.apply(self.core.tick(self.gather(now_s, on_time)))
 
     def ready(self, now_s: float) -> bool:
         """What systemd's READY=1 waits for: the FC link, a GNSS fix, the fleet session."""
         fleet_ok = self.fleet is None or self.fleet.link.is_open
-        return self.link.fc_alive(now_s) and self._last_fix_s is not None and fleet_ok
+        return self.core.ready(self.link.fc_alive(now_s), fleet_ok)
 
     def status_line(self) -> str:
-        """One line for `systemctl status`: state, cross-track error, neighbours, fence."""
-        mode = self.supervisor.mode.value
-        parts = [mode if self.supervisor.engaged else f"{mode}: {self.supervisor.reason}"]
-        if self._last_out is not None:
-            parts.append(f"xte {self._last_out.y_e_m:+.2f} m")
-            parts.append(f"u_ref {self._last_out.u_ref_mps:.2f} m/s")
-        if self.fleet is not None:
-            co = self.fleet.coordinator
-            n = len(co.member.neighbours)
-            parts.append(f"neighbours {len(co.live)}/{n}" + (" SPLIT" if co.split else ""))
-            rejected = sum(co.rejections().values())
-            if rejected:
-                parts.append(f"peer samples rejected {rejected}")
-        fs = self._fence_state
-        if self.fence is None:
-            parts.append("fence none")
-        elif fs is not None:
-            parts.append(f"fence {fs.layer} {fs.margin_m:+.0f} m")
-        return " | ".join(parts)
+        return self.core.status_line()
 
     def shutdown(self, now_s: float, reason: str) -> None:
         """Neutral thrust, say so, and hand the sticks back."""
-        tr = self.supervisor.stop(now_s, reason)
-        if tr is not None:
-            self._announce(tr)
+        result = self.core.stop(now_s, self.fleet_time_s(), reason)
+        self.apply(dataclasses.replace(result, command=None))
         for _ in range(3):  # a lost frame must not leave the last thrust applied for 3 s
             self.link.send_neutral()
-        if self.recorder is not None:
-            self._formation = None
-            self._record(now_s, None, 0.0, 0.0)  # the record ends with the neutral stop
 
 
 class LoopStats:

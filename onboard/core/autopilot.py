@@ -122,6 +122,10 @@ class Autopilot:
         self._first_tick = True
         self._started = True
 
+    def path_tangent_rad(self) -> float:
+        """The path's tangent angle at the current path parameter."""
+        return self.path.frame(self.w).gamma_p_rad
+
     def _integrate(self, dt: float) -> None:
         """Forward Euler over the interval since the last tick (METHOD 7 step 8)."""
         self.w += dt * self._w_dot

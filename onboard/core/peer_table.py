@@ -20,6 +20,19 @@ from onboard.core.peer_codec import PeerSample, Rejection, decode, is_valid_id
 OLD_EPOCHS_KEPT = 16
 
 
+@dataclass(frozen=True, slots=True)
+class PeerInbox:
+    """What the fleet link received since the last tick, in arrival order.
+
+    `states`: (boat named by the key, payload); the boat is None for a key that does not parse
+    and the payload None for one too large to copy. `alive`: (fleet boat, token present)
+    liveliness changes.
+    """
+
+    states: tuple[tuple[str | None, bytes | None], ...] = ()
+    alive: tuple[tuple[str, bool], ...] = ()
+
+
 @dataclass
 class _BoatState:
     epoch: int
@@ -67,6 +80,18 @@ class PeerTable:
         self.accepted = 0
         self._boats: dict[str, _BoatState] = {}
         self._alive: dict[str, bool] = {}
+
+    def ingest(self, inbox: PeerInbox, now_fleet_s: float) -> None:
+        """Liveliness changes first, then every payload, through the same checks as `offer`."""
+        for boat, alive in inbox.alive:
+            self.set_alive(boat, alive)
+        for key_boat, payload in inbox.states:
+            if key_boat is None:
+                self.count_rejection("bad-key")
+            elif payload is None:
+                self.count_rejection("size")
+            else:
+                self.offer(key_boat, payload, now_fleet_s)
 
     def count_rejection(self, reason: str) -> None:
         """Count a rejection found outside `offer` (e.g. a key that does not parse)."""

@@ -1,26 +1,17 @@
-"""The fleet link's shell: one zenoh link, drained and fed once per control tick."""
+"""The fleet's shell: the coordinator (pure) with the zenoh link the loop drains and feeds."""
 
 from __future__ import annotations
 
 from onboard.core.coordinator import Coordinator
-from onboard.core.estimate import NavState
-from onboard.core.peer_codec import StatusFlags
 from onboard.io.peers import FleetLink
 
 
 class FleetAgent:
-    """The shell: one zenoh link, drained and fed once per control tick."""
+    """The coordinator and its zenoh link; the loop takes payloads and publishes samples."""
 
     def __init__(self, coordinator: Coordinator, link: FleetLink) -> None:
         self.coordinator = coordinator
         self.link = link
-
-    def receive(self, t_fleet_s: float) -> None:
-        self.link.drain(t_fleet_s)
-
-    def send(self, t_fleet_s: float, nav: NavState | None, flags: StatusFlags) -> None:
-        if self.link.publish_due(t_fleet_s):
-            self.link.publish(self.coordinator.sample(t_fleet_s, nav, flags))
 
     def counters(self) -> dict[str, float]:
         table = self.coordinator.table

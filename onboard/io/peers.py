@@ -1,8 +1,9 @@
 """The boat-to-boat fleet link: which peer states the control law may use (DESIGN.md section 4).
 
-`FleetLink` is the Zenoh adapter in front of the pure `onboard.core.peer_table.PeerTable`. Zenoh's callbacks only copy (key, bytes) into bounded queues;
-  `drain()` moves them into the table on the loop thread, so validation and all table state live on
-  one thread and a flood can cost at most the oldest queued messages (counted as "queue-overflow").
+`FleetLink` is the Zenoh adapter in front of the pure `onboard.core.peer_table.PeerTable`.
+Zenoh's callbacks only copy (key, bytes) into bounded queues; `take()` hands them to the loop
+thread, whose tick validates them into the table, so validation and all table state live on one
+thread and a flood can cost at most the oldest queued messages (counted as "queue-overflow").
 
 Key layout (`prefix` = `ZenohConfig.key_prefix`, default "usv"):
 
@@ -39,7 +40,7 @@ from onboard.core.peer_codec import (
     encode,
     is_valid_id,
 )
-from onboard.core.peer_table import PeerTable
+from onboard.core.peer_table import PeerInbox, PeerTable
 from onboard.core.schema import num
 
 if TYPE_CHECKING:
@@ -293,34 +294,33 @@ class FleetLink:
         boat = key[len(self._state_head) : len(key) - len(suffix)]
         return boat if is_valid_id(boat) else None
 
-    def drain(self, now_fleet_s: float) -> int:
-        """Validate everything queued since the last call into the table; returns how many."""
-        n = 0
+    def take(self) -> PeerInbox:
+        """Everything queued since the last call, keys parsed, for the tick to validate."""
+        alive: list[tuple[str, bool]] = []
         for _ in range(len(self._rx_alive)):
-            key, alive = self._rx_alive.popleft()
-            n += 1
+            key, up = self._rx_alive.popleft()
             self.counters["rx-alive"] += 1
             boat = self._boat_of(key, "/alive")
             if boat is None or boat not in self.table.fleet_boats:
                 self.counters["alive-ignored"] += 1
             else:
-                self.table.set_alive(boat, alive)
+                alive.append((boat, up))
+        states: list[tuple[str | None, bytes | None]] = []
         for _ in range(len(self._rx)):
             key, payload = self._rx.popleft()
-            n += 1
             self.counters["rx"] += 1
-            boat = self._boat_of(key, "/state")
-            if boat is None:
-                self.table.count_rejection("bad-key")
-            elif payload is None:
-                self.table.count_rejection("size")
-            else:
-                self.table.offer(boat, payload, now_fleet_s)
+            states.append((self._boat_of(key, "/state"), payload))
         with self._overflow_lock:
             overflow, self._overflow = self._overflow, 0
         if overflow:
             self.counters["queue-overflow"] += overflow
-        return n
+        return PeerInbox(tuple(states), tuple(alive))
+
+    def drain(self, now_fleet_s: float) -> int:
+        """Validate everything queued since the last call into the table; returns how many."""
+        before = self.counters["rx"] + self.counters["rx-alive"]
+        self.table.ingest(self.take(), now_fleet_s)
+        return self.counters["rx"] + self.counters["rx-alive"] - before
 
     def publish_due(self, t_fleet_s: float) -> bool:
         """True once a publish period (fleet time) has passed since the last publish."""

@@ -1,0 +1,577 @@
+"""One control tick of a boat: a typed input in, a typed output out (docs/design.md §2, §5).
+
+`OnboardCore.tick` is the whole per-cycle algorithm of docs/method.md §7: feed what arrived from
+the flight controller to the estimator in the order it was sent, judge the failsafe causes, run
+the fence, the formation law and the autopilot when engaged, and decide what to send: the stick
+command (or neutral), STATUSTEXTs, a mode request, named values, the fleet sample, the record
+row and the log lines. It holds the controller, estimator and supervisor states between ticks
+and does no I/O: time, telemetry and peer payloads come in as arguments; the loop in
+`onboard.app.loop` gathers them, calls the tick, and applies what it returns.
+
+Every periodic report is scheduled here, in one `Schedule`, on the tick's own time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from onboard.core.autopilot import Autopilot, AutopilotConfig
+from onboard.core.autopilot import TickOutput as ControlOutput
+from onboard.core.coordinator import Coordinator, CoordinatorOutput
+from onboard.core.estimate import NavState
+from onboard.core.estimator import (
+    EstimatorConfig,
+    GnssFix,
+    GyroSample,
+    HeadingSample,
+    StateEstimator,
+)
+from onboard.core.fence import (
+    LAYER_RANK,
+    AllowedArea,
+    FenceConfig,
+    FenceGuard,
+    FenceInput,
+    FenceState,
+    stopping_distance_m,
+)
+from onboard.core.geo import LocalFrame
+from onboard.core.path import Path
+from onboard.core.peer_codec import PeerSample, StatusFlags
+from onboard.core.peer_table import PeerInbox
+from onboard.core.supervisor import FailsafeConfig, Health, Mode, Supervisor, Transition
+from onboard.core.telemetry import (
+    ROVER_MODE_HOLD,
+    ROVER_MODE_MANUAL,
+    Attitude,
+    GlobalPosition,
+    GpsRaw,
+    StatusText,
+    Telemetry,
+)
+from onboard.core.thrusters import ThrusterConfig, forces_to_normalised, normalised_to_forces
+from onboard.core.vessel import VesselModel, VesselParams
+
+# MAV_SEVERITY values (MAVLink common.xml): STATUSTEXT and the log lines both carry one.
+SEVERITY_EMERGENCY = 0
+SEVERITY_CRITICAL = 2
+SEVERITY_WARNING = 4
+SEVERITY_NOTICE = 5
+SEVERITY_INFO = 6
+
+# GLOBAL_POSITION_INT's velocity belongs to a GPS_RAW_INT fix only if sent within this of it;
+# an older one (its frame lost on a lossy link) would feed the filter a stale velocity.
+VELOCITY_PAIRING_S = 0.12
+# Peer samples rejected since the last report are logged at most this often (loop time).
+REJECTION_LOG_INTERVAL_S = 30.0
+# Asking the flight controller for MANUAL again after HOLD, at most this often.
+MODE_REQUEST_INTERVAL_S = 2.0
+# A mode change this soon after the FC reported a failsafe was the failsafe's doing.
+FC_FAILSAFE_MEMORY_S = 10.0
+# While STARTING, what the boat waits for is said this often.
+WAITING_REPORT_INTERVAL_S = 5.0
+# A fence give-up is repeated this often, at the highest severity, until someone comes.
+GIVE_UP_ALARM_INTERVAL_S = 10.0
+HEARTBEAT_INTERVAL_S = 1.0
+# A period is due this much early, so that a tick landing a float's width short still counts.
+_DUE_SLACK_S = 1e-6
+
+RECORD_COLUMNS = (
+    "t_s", "fleet_time_s", "mode", "x_m", "y_m", "psi_rad", "u_mps", "v_b_mps", "r_rad_s",
+    "vg_x_mps", "vg_y_mps", "current_x_mps", "current_y_mps", "w", "x_e_m", "y_e_m",
+    "psi_d_rad", "psi_r_rad", "beta_hat", "lookahead_m", "u_ref_mps", "surge_force_n",
+    "yaw_moment_nm", "throttle", "steering", "fix_age_s", "overruns",
+    "s_m", "u_c_mps", "coordination_error_m", "neighbours_live", "fleet_split",
+    "fence_layer", "fence_margin_m",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TickSetup:
+    """What the tick needs from the ship file: no file names, no devices, no sessions."""
+
+    boat_id: str
+    vessel: VesselParams
+    path: Path  # the path this boat follows (its slot's offset path in a formation)
+    autopilot: AutopilotConfig
+    estimator: EstimatorConfig
+    failsafe: FailsafeConfig
+    thrusters: ThrusterConfig
+    frame: LocalFrame
+    mission_speed_at: Callable[[float], float]  # u_d at a fleet time
+    command_rate_hz: float
+    status_rate_hz: float
+    heading_report_rate_hz: float
+    resume_manual_from_hold: bool = True
+    fence: FenceConfig = field(default_factory=FenceConfig)
+    fence_area: AllowedArea | None = None
+    publish_rate_hz: float = 10.0  # fleet samples, when in a fleet
+    record: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class TickInput:
+    """What arrived since the last tick, and the tick's times."""
+
+    now_s: float  # loop time of this tick
+    t_fleet_s: float  # fleet time, read once per tick
+    on_time: bool = True  # not later than failsafe.overrun_fault_s
+    # Each message with the loop time at which the FC sent it (from its time_boot_ms, mapped
+    # by the link session), or None for a message that carries no FC time.
+    telemetry: Sequence[tuple[float | None, Telemetry]] = ()
+    fc_alive: bool = False  # the FC's heartbeat is fresh
+    fc_mode: int | None = None  # custom_mode of the FC's newest heartbeat
+    peers: PeerInbox | None = None  # fleet payloads received since the last tick
+
+
+@dataclass(frozen=True, slots=True)
+class LogLine:
+    severity: int  # MAV_SEVERITY
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class TickResult:
+    """What the loop applies, in this order: command, mode request, texts, values, sample."""
+
+    command: tuple[float, float] | None  # (throttle, steering) in [-1, 1]; None: not due
+    heartbeat: bool  # send our HEARTBEAT
+    mode_request: int | None  # SET_MODE custom_mode
+    statustexts: tuple[tuple[int, str], ...]  # (severity, text)
+    named_values: tuple[tuple[str, float], ...]  # NAMED_VALUE_FLOAT (name, value)
+    time_boot_ms: int  # our boot time for the named values
+    fleet_sample: PeerSample | None
+    record: tuple[object, ...] | None  # one row of RECORD_COLUMNS
+    log: tuple[LogLine, ...]
+
+
+class Schedule:
+    """The tick's periodic reports: each name is due once per its period of tick time."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, float] = {}
+
+    def due(self, name: str, now_s: float, period_s: float) -> bool:
+        if now_s - self._last.get(name, -math.inf) >= period_s - _DUE_SLACK_S:
+            self._last[name] = now_s
+            return True
+        return False
+
+    def ready(self, name: str, now_s: float, period_s: float) -> bool:
+        """Whether `name` would be due, without taking it."""
+        return now_s - self._last.get(name, -math.inf) >= period_s - _DUE_SLACK_S
+
+
+@dataclass
+class _Outbox:
+    command: tuple[float, float] | None = None
+    heartbeat: bool = False
+    mode_request: int | None = None
+    statustexts: list[tuple[int, str]] = field(default_factory=list)
+    named_values: list[tuple[str, float]] = field(default_factory=list)
+    fleet_sample: PeerSample | None = None
+    record: tuple[object, ...] | None = None
+    log: list[LogLine] = field(default_factory=list)
+
+    def say(self, severity: int, text: str, status: bool = True) -> None:
+        """A log line, and the same as STATUSTEXT for any ground station."""
+        self.log.append(LogLine(severity, text))
+        if status:
+            self.statustexts.append((severity, f"USV {text}"))
+
+    def freeze(self, now_s: float) -> TickResult:
+        return TickResult(
+            self.command, self.heartbeat, self.mode_request, tuple(self.statustexts),
+            tuple(self.named_values), int(now_s * 1000.0) & 0xFFFFFFFF, self.fleet_sample,
+            self.record, tuple(self.log),
+        )  # fmt: skip
+
+
+class OnboardCore:
+    """One boat's autopilot between its inputs and its outputs; no I/O, no clock."""
+
+    def __init__(self, setup: TickSetup, coordinator: Coordinator | None = None) -> None:
+        self.setup = setup
+        self.coordinator = coordinator
+        self.vessel = VesselModel(setup.vessel)
+        self.autopilot = Autopilot(self.vessel, setup.path, setup.autopilot)
+        self.fence = (
+            FenceGuard(setup.fence_area, setup.fence) if setup.fence_area is not None else None
+        )
+        est_cfg = setup.estimator
+        lag = setup.autopilot.control.thrust_lag
+        if est_cfg.thrust_lag_s is None and lag.enabled:
+            # One belief about the actuators: the controller's modelled lag (docs/method.md §5.6).
+            est_cfg = dataclasses.replace(est_cfg, thrust_lag_s=lag.tau_c_s)
+        self.estimator = StateEstimator(self.vessel, est_cfg)
+        self.supervisor = Supervisor(setup.failsafe)
+        self.schedule = Schedule()
+        self.overruns = 0  # counted by the loop, which sees the deadlines
+        self.fence_state: FenceState | None = None
+        self.formation: CoordinatorOutput | None = None
+        self.last_control: ControlOutput | None = None
+        self._logged_rejections: dict[str, int] = {}
+        self._applied = (0.0, 0.0)  # thrust actually commanded, for the estimator's prediction
+        self._last_rx_s: float | None = None  # any valid message from the flight controller
+        self._last_msg_s = -math.inf  # loop time of the newest timed FC message fed so far
+        self._predicted_s = -math.inf  # the estimator's time
+        self.last_fix_s: float | None = None
+        self._last_fix_key: tuple[int, float, float] | None = None
+        self._last_velocity: tuple[float, float, float] | None = None  # (t_s, vn, ve)
+        self._fix_reason = "no fix yet"
+        # Flight-controller mode: who put it out of MANUAL decides whether we ask for it back.
+        self._operator_has_control = False
+        self._last_fc_failsafe_s = -math.inf  # the FC's own "... Failsafe" STATUSTEXT
+
+    # ---- the tick ----------------------------------------------------------------------------
+
+    def tick(self, inp: TickInput) -> TickResult:
+        out = _Outbox()
+        now_s, t_fleet_s = inp.now_s, inp.t_fleet_s
+        self._ingest(inp, out)
+        nav = self.estimator.nav()  # once per tick: everything below uses this state
+        u_mission = self.setup.mission_speed_at(t_fleet_s)
+        if self.fence is not None and nav is not None:
+            self._update_fence(now_s, nav, u_mission, out)
+        health = self._health(inp, out)
+        transition = self.supervisor.update(now_s, health)
+        if self.supervisor.mode is Mode.STARTING and self.schedule.due(
+            "waiting", now_s, WAITING_REPORT_INTERVAL_S
+        ):
+            waiting = self.supervisor.waiting_for
+            out.log.append(LogLine(SEVERITY_INFO, f"starting: waiting for {waiting}"))
+            out.statustexts.append((SEVERITY_INFO, f"USV starting: {waiting}"))
+        if transition is not None:
+            self._announce(transition, out)
+            if transition.new is Mode.ACTIVE and nav is not None:
+                self.autopilot.reset(nav)  # back onto the path from wherever we are now
+        control: ControlOutput | None = None
+        throttle = steering = 0.0
+        self.formation = None
+        if self.coordinator is not None and inp.peers is not None:
+            self.coordinator.table.ingest(inp.peers, t_fleet_s)
+        if nav is not None and self.supervisor.engaged:
+            if self.coordinator is not None:
+                # docs/method.md §6.2: the slot's speed reference from the live neighbours.
+                self.formation = self.coordinator.update(t_fleet_s, nav, u_mission)
+                u_mission = self.formation.formation.u_own_mps
+                self._announce_fleet(now_s, out)
+            fence_cmd = self.fence_state.command if self.fence_state is not None else None
+            control = self.autopilot.tick(nav, now_s, u_mission, fence_cmd)
+            if control.path_complete:
+                done = self.supervisor.complete(now_s)
+                if done is not None:
+                    self._announce(done, out)
+            else:
+                throttle, steering, _ = forces_to_normalised(
+                    self.setup.thrusters, control.surge_force_n, control.yaw_moment_nm
+                )
+        self.last_control = control
+        if self.schedule.due("command", now_s, 1.0 / self.setup.command_rate_hz):
+            # Thrust (or neutral, in every safe state) at the link's command rate.
+            out.command = (throttle, steering)
+            self._applied = normalised_to_forces(self.setup.thrusters, throttle, steering)
+        if self.coordinator is not None and self.schedule.due(
+            "publish", t_fleet_s, 1.0 / self.setup.publish_rate_hz
+        ):
+            out.fleet_sample = self.coordinator.sample(t_fleet_s, nav, self._status_flags())
+        self._report(now_s, control, out)
+        if self.setup.record:
+            out.record = self._record_row(inp, nav, control, throttle, steering)
+        return out.freeze(now_s)
+
+    def stop(self, now_s: float, t_fleet_s: float, reason: str) -> TickResult:
+        """The last output: STOPPING said, neutral commanded, the record's closing row."""
+        out = _Outbox()
+        tr = self.supervisor.stop(now_s, reason)
+        if tr is not None:
+            self._announce(tr, out)
+        out.command = (0.0, 0.0)
+        self.formation = None
+        if self.setup.record:
+            inp = TickInput(now_s, t_fleet_s)
+            out.record = self._record_row(inp, self.estimator.nav(), None, 0.0, 0.0)
+        return out.freeze(now_s)
+
+    # ---- inputs ------------------------------------------------------------------------------
+
+    def _ingest(self, inp: TickInput, out: _Outbox) -> None:
+        """Feed what arrived to the estimator in order, each message at the time it was sent.
+
+        After a stall a poll returns a backlog; stamping it all with the tick's time would
+        compare old headings with the present and gate them out. A message keeps its own FC
+        time (never later than this tick, never earlier than the message before it) and the
+        estimator's latency compensation takes it from there; a message without an FC time
+        (GPS_RAW_INT) takes the time of the message before it.
+        """
+        now_s = inp.now_s
+        if inp.telemetry:
+            self._last_rx_s = now_s
+        t_msg = self._last_msg_s
+        for t_sent_s, msg in inp.telemetry:
+            if t_sent_s is not None:
+                t_msg = max(min(t_sent_s, now_s), t_msg)
+            if isinstance(msg, Attitude):
+                self._predict_to(t_msg)
+                self.estimator.update_heading(HeadingSample(t_msg, msg.yaw_rad))
+                self.estimator.update_gyro(GyroSample(t_msg, msg.yawspeed_rad_s))
+            elif isinstance(msg, GlobalPosition):
+                # The fix's velocity (ArduPilot: its EKF's); GPS_RAW_INT carries the quality.
+                self._last_velocity = (t_msg, msg.vn_mps, msg.ve_mps)
+            elif isinstance(msg, GpsRaw):
+                self._predict_to(t_msg)
+                self._on_gps_raw(t_msg, msg)
+            elif isinstance(msg, StatusText):
+                out.log.append(LogLine(SEVERITY_INFO, f"flight controller: {msg.text}"))
+                text = msg.text.lower()
+                if "failsafe" in text and "cleared" not in text:
+                    self._last_fc_failsafe_s = now_s
+        self._last_msg_s = t_msg
+        self._predict_to(now_s)
+
+    def _predict_to(self, t_s: float) -> None:
+        """Advance the estimator (never backwards: older samples are its latency compensation)."""
+        if t_s > self._predicted_s:
+            self.estimator.predict(t_s, *self._applied)
+            self._predicted_s = t_s
+
+    def _on_gps_raw(self, t_s: float, msg: GpsRaw) -> None:
+        key = (msg.time_usec, msg.lat_deg, msg.lon_deg)
+        if key == self._last_fix_key:
+            return  # the same fix again: feeding it twice would double its weight
+        self._last_fix_key = key
+        fs = self.setup.failsafe
+        if msg.fix_type < fs.min_fix_type:
+            self._fix_reason = f"fix type {msg.fix_type} < {fs.min_fix_type}"
+            return
+        north, east = self.setup.frame.to_ned(msg.lat_deg, msg.lon_deg)
+        vel = self._last_velocity
+        if vel is not None and abs(vel[0] - t_s) <= VELOCITY_PAIRING_S:
+            vn, ve = vel[1], vel[2]
+        elif msg.vel_mps is not None and msg.cog_rad is not None:
+            # GLOBAL_POSITION_INT of this fix lost: the raw fix's own speed and course.
+            vn, ve = msg.vel_mps * math.cos(msg.cog_rad), msg.vel_mps * math.sin(msg.cog_rad)
+        else:
+            vn = ve = math.nan  # position only: the estimator rejects the velocity part
+        sats = msg.satellites_visible if msg.satellites_visible != 255 else 0
+        fix = GnssFix(t_s, north, east, vn, ve, True, msg.h_acc_m, sats)
+        if self.estimator.update_gnss(fix):
+            self.last_fix_s = t_s
+            self._fix_reason = f"no usable fix for {fs.gnss_timeout_s:g} s"
+        else:
+            self._fix_reason = "fix rejected by the estimator"
+
+    # ---- policy ------------------------------------------------------------------------------
+
+    def _health(self, inp: TickInput, out: _Outbox) -> Health:
+        """Every cause judged on its own; the supervisor ranks them (link first)."""
+        now_s = inp.now_s
+        fs = self.setup.failsafe
+        reasons = []
+        link_ok = self._last_rx_s is not None and now_s - self._last_rx_s <= fs.link_timeout_s
+        if not link_ok:
+            reasons.append("no telemetry")
+        elif not inp.fc_alive:
+            link_ok = False
+            reasons.append("no flight-controller heartbeat")
+        elif (why_mode := self._fc_mode_problem(now_s, inp.fc_mode, out)) is not None:
+            link_ok = False  # our commands would not reach the thrusters
+            reasons.append(why_mode)
+        gnss_ok = self.last_fix_s is not None and now_s - self.last_fix_s <= fs.gnss_timeout_s
+        if not gnss_ok:
+            reasons.append(self._fix_reason)
+        estimator_ok, why = self.estimator.healthy(now_s)
+        if not estimator_ok:
+            reasons.append(why)
+        if not inp.on_time:
+            reasons.append("loop stalled past overrun_fault_s")
+        blocker = ""
+        fence_state = self.fence_state
+        if self.fence is not None and (fence_state is None or fence_state.margin_m < 0.0):
+            blocker = (
+                "no position yet to check the fence"
+                if fence_state is None
+                else f"{-fence_state.margin_m:.0f} m outside the fence"
+            )
+        reason = reasons[0] if reasons else ""
+        return Health(link_ok, gnss_ok, estimator_ok, inp.on_time, reason, blocker)
+
+    def _fc_mode_problem(self, now_s: float, fc_mode: int | None, out: _Outbox) -> str | None:
+        """None when the FC is in MANUAL (our overrides drive it), else why not, after asking
+        for MANUAL back when a failsafe, not an operator, put it in HOLD."""
+        if fc_mode is None or fc_mode == ROVER_MODE_MANUAL:
+            self._operator_has_control = False
+            return None
+        fc_failsafe = now_s - self._last_fc_failsafe_s <= FC_FAILSAFE_MEMORY_S
+        if self.supervisor.engaged and not fc_failsafe:
+            # It left MANUAL while we were in control, with no failsafe of its own: someone chose.
+            self._operator_has_control = True
+            out.log.append(
+                LogLine(SEVERITY_WARNING, f"flight controller left MANUAL (mode {fc_mode})")
+            )
+            out.statustexts.append((SEVERITY_WARNING, "USV FC left MANUAL: operator has control"))
+        if (
+            fc_mode == ROVER_MODE_HOLD
+            and self.setup.resume_manual_from_hold
+            and not self._operator_has_control
+            and self.schedule.due("mode-request", now_s, MODE_REQUEST_INTERVAL_S)
+        ):
+            out.say(SEVERITY_NOTICE, "FC in HOLD: requesting MANUAL")
+            out.mode_request = ROVER_MODE_MANUAL
+        owner = "operator has control" if self._operator_has_control else "waiting for MANUAL"
+        return f"flight controller in mode {fc_mode}, not MANUAL ({owner})"
+
+    def _update_fence(
+        self, now_s: float, nav: NavState, u_mission_mps: float, out: _Outbox
+    ) -> None:
+        """The fence's layer from the estimated state; announced on entry and exit."""
+        assert self.fence is not None
+        reverse_n = self.setup.autopilot.control.limits.max_reverse_surge_force_n or 1.0
+        p = self.setup.vessel
+        stop_m = stopping_distance_m(
+            max(nav.u_mps, 0.0), p.mass.m11, p.damping.d11, p.input.b11, reverse_n
+        )
+        f = FenceInput(
+            nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, nav.current_x_mps, nav.current_y_mps,
+            stop_m, self.autopilot.path_tangent_rad(), u_mission_mps,
+        )  # fmt: skip
+        old = self.fence_state.layer if self.fence_state is not None else "clear"
+        state = self.fence_state = self.fence.update(f)
+        if state.layer != old and self.supervisor.mode is not Mode.STARTING:
+            worse = LAYER_RANK[state.layer] > LAYER_RANK[old]
+            text = f"fence: {state.layer} (margin {state.margin_m:+.0f} m)"
+            if state.layer == "clear":
+                text = f"fence: clear, leaving {old}"
+            out.say(SEVERITY_WARNING if worse else SEVERITY_NOTICE, text)
+        if state.layer == "give-up" and self.schedule.due(
+            "give-up", now_s, GIVE_UP_ALARM_INTERVAL_S
+        ):
+            out.say(SEVERITY_EMERGENCY, f"FENCE GIVE-UP {-state.margin_m:.0f} m OUT: NEUTRAL")
+
+    def _status_flags(self) -> StatusFlags:
+        mode = self.supervisor.mode
+        flags = StatusFlags(0)
+        if self.supervisor.engaged:
+            flags |= StatusFlags.ENGAGED
+        elif mode is Mode.PATH_COMPLETE:
+            flags |= StatusFlags.PATH_COMPLETE
+        else:
+            flags |= StatusFlags.FAILSAFE  # starting, a failsafe, stopping: not in formation
+        if self.formation is not None and self.formation.formation.fallback:
+            flags |= StatusFlags.FALLBACK
+        if self.fence_state is not None and self.fence_state.command is not None:
+            flags |= StatusFlags.FENCE_HOLD
+        return flags
+
+    # ---- outputs -----------------------------------------------------------------------------
+
+    def _announce_fleet(self, now_s: float, out: _Outbox) -> None:
+        assert self.coordinator is not None
+        if self.schedule.due("rejections", now_s, REJECTION_LOG_INTERVAL_S):
+            counts = self.coordinator.rejections()
+            if counts != self._logged_rejections:
+                text = f"fleet: rejected peer samples so far {json.dumps(counts)}"
+                out.log.append(LogLine(SEVERITY_WARNING, text))
+                self._logged_rejections = counts
+        for event in self.coordinator.take_events():
+            out.say(SEVERITY_WARNING if event.warning else SEVERITY_NOTICE, event.text)
+
+    def _announce(self, tr: Transition, out: _Outbox) -> None:
+        if tr.new is Mode.ESTIMATOR_FAULT:
+            counters = self.estimator.counters()
+            out.log.append(LogLine(SEVERITY_WARNING, f"estimator counters at fault: {counters}"))
+        severity = (
+            SEVERITY_NOTICE if tr.new in (Mode.ACTIVE, Mode.PATH_COMPLETE) else SEVERITY_WARNING
+        )
+        out.log.append(LogLine(severity, f"state {tr.old.value} -> {tr.new.value}: {tr.reason}"))
+        out.statustexts.append((severity, f"USV {tr.text()}"))
+
+    def _report(self, now_s: float, control: ControlOutput | None, out: _Outbox) -> None:
+        if self.schedule.due("heartbeat", now_s, HEARTBEAT_INTERVAL_S):
+            out.heartbeat = True
+        rate = self.setup.heading_report_rate_hz
+        if (
+            control is not None
+            and rate > 0.0
+            and self.schedule.due("heading-report", now_s, 1.0 / rate)
+        ):
+            out.named_values.append(("psi_d", control.psi_d_rad))
+            # The speed reference this boat holds (u_c in formation): the rig scores against it.
+            out.named_values.append(("u_c", control.u_mission_mps))
+        if self.schedule.due("status", now_s, 1.0 / self.setup.status_rate_hz):
+            out.named_values.append(("state", float(list(Mode).index(self.supervisor.mode))))
+            if control is not None:
+                out.named_values.append(("xte", control.y_e_m))
+                out.named_values.append(("u_ref", control.u_ref_mps))
+            if self.coordinator is not None:
+                # Fleet health for any ground station (and the rig's metrics).
+                co = self.coordinator
+                out.named_values.append(("peer_rej", float(sum(co.rejections().values()))))
+                out.named_values.append(("fallbacks", float(co.fallbacks)))
+                out.named_values.append(("nbrs", float(len(co.live))))
+
+    def _record_row(
+        self,
+        inp: TickInput,
+        nav: NavState | None,
+        control: ControlOutput | None,
+        throttle: float,
+        steering: float,
+    ) -> tuple[object, ...]:
+        nan = math.nan
+        n = (
+            (nav.x_m, nav.y_m, nav.psi_rad, nav.u_mps, nav.v_b_mps, nav.r_rad_s,
+             nav.vg_x_mps, nav.vg_y_mps, nav.current_x_mps, nav.current_y_mps)
+            if nav is not None else (nan,) * 10
+        )  # fmt: skip
+        c = control
+        o = (
+            (c.w, c.x_e_m, c.y_e_m, c.psi_d_rad, c.psi_r_rad, c.beta_hat,
+             c.lookahead_m, c.u_ref_mps, c.surge_force_n, c.yaw_moment_nm)
+            if c is not None else (nan,) * 10
+        )  # fmt: skip
+        fix_age = nan if self.last_fix_s is None else inp.now_s - self.last_fix_s
+        fo = self.formation
+        f = (
+            (f"{fo.along.s_m:.3f}", f"{fo.formation.u_c_mps:.4f}", f"{fo.formation.e_m:.4g}",
+             len(fo.neighbours_live), int(fo.split))
+            if fo is not None else ("nan", "nan", "nan", 0, 0)
+        )  # fmt: skip
+        fs = self.fence_state
+        fence = (fs.layer, f"{fs.margin_m:.2f}") if fs is not None else ("none", "nan")
+        return (
+            f"{inp.now_s:.3f}", f"{inp.t_fleet_s:.3f}", self.supervisor.mode.value,
+            *(f"{v:.6g}" for v in n), *(f"{v:.6g}" for v in o),
+            f"{throttle:.4f}", f"{steering:.4f}", f"{fix_age:.3f}", self.overruns, *f, *fence,
+        )  # fmt: skip
+
+    # ---- queries -----------------------------------------------------------------------------
+
+    def ready(self, fc_alive: bool, fleet_open: bool) -> bool:
+        """What systemd's READY=1 waits for: the FC link, a GNSS fix, the fleet session."""
+        return fc_alive and self.last_fix_s is not None and fleet_open
+
+    def status_line(self) -> str:
+        """One line for `systemctl status`: state, cross-track error, neighbours, fence."""
+        mode = self.supervisor.mode.value
+        parts = [mode if self.supervisor.engaged else f"{mode}: {self.supervisor.reason}"]
+        if self.last_control is not None:
+            parts.append(f"xte {self.last_control.y_e_m:+.2f} m")
+            parts.append(f"u_ref {self.last_control.u_ref_mps:.2f} m/s")
+        if self.coordinator is not None:
+            co = self.coordinator
+            n = len(co.member.neighbours)
+            parts.append(f"neighbours {len(co.live)}/{n}" + (" SPLIT" if co.split else ""))
+            rejected = sum(co.rejections().values())
+            if rejected:
+                parts.append(f"peer samples rejected {rejected}")
+        fs = self.fence_state
+        if self.fence is None:
+            parts.append("fence none")
+        elif fs is not None:
+            parts.append(f"fence {fs.layer} {fs.margin_m:+.0f} m")
+        return " | ".join(parts)
