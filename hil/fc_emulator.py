@@ -52,7 +52,7 @@ from typing import Any, Literal
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from onboard.io.mavframes import FrameScanner
+from onboard.io.mavframes import FrameScanner, StatustextChunker
 
 UINT16_MAX = 65535
 INT16_MAX = 32767
@@ -270,6 +270,9 @@ def _pwm_from_angle(scaled: float, servo: ServoParams, high_out: float) -> int:
 
 
 _MAX_INBOX = 1000
+# Counted where an exception is caught so that the emulator keeps running (see internal_errors).
+_INTERNAL_ERROR_COUNTERS = frozenset({"rx_handler_error", "rx_internal_error"})
+_ENCODE_ERROR_PREFIX = "tx_encode_error_"
 
 
 class FlightControllerEmulator:
@@ -293,7 +296,8 @@ class FlightControllerEmulator:
             self._sink, srcSystem=self.cfg.system_id, srcComponent=self.cfg.component_id
         )
         self._scanner = FrameScanner(self._count)
-        self._statustext_id = 0
+        # Uncapped: the emulator's texts are its own, fixed and under 100 characters.
+        self._texts = StatustextChunker(max_chunks=None)
         self._override_us = [0] * 18
         self._override_time_s = [0.0] * 18
         self._gcs_last_seen_s: float | None = None
@@ -581,20 +585,22 @@ class FlightControllerEmulator:
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
+    def internal_errors(self) -> dict[str, int]:
+        """The counters of exceptions :meth:`receive` and :meth:`tick` caught so as to keep
+        running: a bug in the emulator, never the fault of the bytes it was fed. Empty when
+        none happened; a test that feeds it anything asserts so."""
+        return {
+            key: n
+            for key, n in self.counters.items()
+            if key in _INTERNAL_ERROR_COUNTERS or key.startswith(_ENCODE_ERROR_PREFIX)
+        }
+
     def _send(self, msg: Any) -> None:
         self._mav.send(msg)
 
     def _statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT, chunked over 50-byte pieces (MAVLink 2 id/chunk_seq) like ArduPilot."""
-        raw = text.encode("ascii", "replace")
-        chunks = [raw[k : k + 50] for k in range(0, len(raw), 50)] or [b""]
-        if len(chunks) > 1 and len(chunks[-1]) == 50:
-            chunks.append(b"")  # a NUL marks the last chunk
-        text_id = 0
-        if len(chunks) > 1:
-            self._statustext_id = self._statustext_id % UINT16_MAX + 1
-            text_id = self._statustext_id
-        for seq, chunk in enumerate(chunks):
+        for text_id, seq, chunk in self._texts.split(text):
             self._send(self._mav.statustext_encode(severity, chunk, text_id, seq))
 
     def _boot_ms(self, now_s: float) -> int:
@@ -615,7 +621,7 @@ class FlightControllerEmulator:
                 self._send(self._encode(name, now_s, sensors))
                 self._count(f"tx_{name}")
             except Exception:
-                self._count(f"tx_encode_error_{name}")
+                self._count(f"{_ENCODE_ERROR_PREFIX}{name}")
         data = bytes(self._sink.data)
         self._sink.data.clear()
         if self.muted:

@@ -1,9 +1,10 @@
 """Non-blocking byte transports for the flight-controller emulator.
 
 The emulator owns simulated time and must keep running through every fault, so nothing here
-ever blocks: writes queue whole chunks (each ``write`` call is one unit, normally one tick's
-frames) up to a backlog cap and drop new chunks, counted, once backlogged; reads return what
-is there now, possibly nothing. A pty holds only a few KB unread and has no baud limit, so a
+ever blocks: writes queue whole chunks (each ``write`` call is one unit, normally one frame) up
+to a backlog cap and drop new chunks, counted, once backlogged; reads return what is there now,
+possibly nothing. The backlog is :class:`onboard.io.backlog.WriteBacklog`, the one the onboard
+link's serial port uses too. A pty holds only a few KB unread and has no baud limit, so a
 stalled reader fills it quickly: that is the case the backlog cap is for.
 """
 
@@ -15,9 +16,12 @@ import errno
 import os
 import socket
 import tty
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol, Self
+
+from onboard.io.backlog import WriteBacklog
 
 _READ_CHUNK_BYTES = 65536
 
@@ -32,46 +36,11 @@ class ByteTransport(Protocol):
     def close(self) -> None: ...
 
 
-class _Backlog:
-    """Outgoing bytes for a non-blocking fd, kept frame-aligned: a chunk is either queued whole
-    or dropped whole, and a partly written chunk is finished before anything else goes."""
+def _counting(counters: dict[str, int]) -> Callable[[str, int], None]:
+    def count(key: str, n: int) -> None:
+        counters[key] = counters.get(key, 0) + n
 
-    def __init__(self, max_bytes: int, counters: dict[str, int]) -> None:
-        if max_bytes <= 0:
-            raise ValueError(f"backlog max_bytes must be > 0, got {max_bytes}")
-        self.max_bytes = max_bytes
-        self.pending = bytearray()
-        self.counters = counters
-
-    def _count(self, key: str, n: int = 1) -> None:
-        self.counters[key] = self.counters.get(key, 0) + n
-
-    def write(self, fd: int, data: bytes) -> bool:
-        self.flush(fd)
-        if not data:
-            return True
-        if len(self.pending) + len(data) > self.max_bytes:
-            self._count("tx_dropped_chunks")
-            self._count("tx_dropped_bytes", len(data))
-            return False
-        self.pending += data
-        self.flush(fd)
-        return True
-
-    def flush(self, fd: int) -> None:
-        while self.pending:
-            try:
-                n = os.write(fd, self.pending)
-            except BlockingIOError:
-                return
-            except OSError as exc:
-                # EIO: the other end is gone for now (a pty with no reader); keep the data.
-                self._count(f"tx_error_{errno.errorcode.get(exc.errno or 0, exc.errno)}")
-                return
-            if n <= 0:
-                return
-            self._count("tx_bytes", n)
-            del self.pending[:n]
+    return count
 
 
 def _read_fd(fd: int, counters: dict[str, int]) -> bytes:
@@ -120,7 +89,7 @@ class PtyTransport(_Closing):
     def __init__(self, link_path: str | Path, backlog_max_bytes: int = 16384) -> None:
         self.counters: dict[str, int] = {}
         self.link_path = Path(link_path)
-        self._backlog = _Backlog(backlog_max_bytes, self.counters)
+        self._backlog = WriteBacklog(backlog_max_bytes, _counting(self.counters))
         master_fd, slave_fd = os.openpty()
         try:
             # Raw: no echo, no line editing, no CR/LF translation of binary frames.
@@ -154,7 +123,7 @@ class PtyTransport(_Closing):
 
     @property
     def backlog_bytes(self) -> int:
-        return len(self._backlog.pending)
+        return self._backlog.pending_bytes
 
     def write(self, data: bytes) -> bool:
         """Queue one chunk; False if dropped because the backlog is full. Never blocks."""
@@ -263,7 +232,7 @@ class SerialTransport(_Closing):
         import serial  # only needed on the bench
 
         self.counters: dict[str, int] = {}
-        self._backlog = _Backlog(backlog_max_bytes, self.counters)
+        self._backlog = WriteBacklog(backlog_max_bytes, _counting(self.counters))
         self._port: Any = serial.Serial(device, baud, timeout=0, write_timeout=None)
         self._fd: int | None = self._port.fileno()
         if self._fd is not None:
