@@ -15,12 +15,13 @@ import pytest
 from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
+from onboard.app.files import load
+from onboard.core.angles import wrap
 from onboard.core.autopilot import Autopilot, AutopilotConfig
 from onboard.core.control import ControlConfig, LimitsConfig, ReferenceModelConfig
 from onboard.core.estimate import NavState
-from onboard.core.guidance import GuidanceConfig, GuidanceOutput, guide, lookahead, wrap
+from onboard.core.guidance import GuidanceConfig, GuidanceOutput, guide, lookahead
 from onboard.core.path import Path, SplinePath, StraightPath, errors
-from onboard.core.schema import load
 from onboard.core.vessel import VesselModel, VesselParams
 
 REPO = FsPath(__file__).resolve().parents[1]

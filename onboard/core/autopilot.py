@@ -14,10 +14,11 @@ import math
 from dataclasses import dataclass, field
 
 from onboard.core import control as ctl
+from onboard.core.angles import wrap
 from onboard.core.control import ControlConfig, HeadingReference, TorqueBudget
 from onboard.core.estimate import NavState
 from onboard.core.fence import FenceCommand
-from onboard.core.guidance import GuidanceConfig, guide, wrap
+from onboard.core.guidance import GuidanceConfig, guide
 from onboard.core.path import Path
 from onboard.core.vessel import VesselModel
 

@@ -18,7 +18,7 @@ import bisect
 import math
 from dataclasses import dataclass, field
 
-from onboard.core.guidance import wrap
+from onboard.core.angles import wrap
 from onboard.core.schema import num
 from onboard.core.vessel import VesselModel
 

@@ -17,19 +17,11 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from onboard.core.angles import wrap
 from onboard.core.estimate import NavState
 from onboard.core.path import Path, errors
 from onboard.core.schema import num
 from onboard.core.vessel import VesselModel
-
-TWO_PI = 2.0 * math.pi
-
-
-def wrap(angle_rad: float) -> float:
-    """Map an angle to [-pi, pi)."""
-    wrapped = (angle_rad + math.pi) % TWO_PI - math.pi
-    # Just below -pi the modulo rounds up to exactly 2 pi, which would give +pi.
-    return wrapped - TWO_PI if wrapped >= math.pi else wrapped
 
 
 @dataclass(frozen=True)
