@@ -19,11 +19,12 @@ from typing import Any
 
 from hil.hilspec import HilSpec
 from hil.plant import CurrentConfig, PlantParams, WindConfig
+from onboard.app.files import load_yaml_file
 from onboard.core.autopilot import AutopilotConfig
 from onboard.core.fence import FenceConfig
 from onboard.core.formation import FormationSpec
 from onboard.core.path import PathSpec
-from onboard.core.schema import ConfigError, build, deep_merge, load_yaml_file, num
+from onboard.core.schema import ConfigError, build, deep_merge, num
 from onboard.core.vessel import VesselParams
 
 

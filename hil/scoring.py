@@ -25,7 +25,8 @@ from hil.metrics import (
     formation_metrics,
 )
 from hil.scenario import ResolvedScenario
-from onboard.core.fence import AllowedArea, build_area
+from onboard.app.files import build_fence_area
+from onboard.core.fence import AllowedArea
 from onboard.core.formation import along_track
 from onboard.core.geo import LocalFrame
 from onboard.core.path import OffsetPath, build_path, errors, project
@@ -51,7 +52,7 @@ def fence_area_of(resolved: ResolvedScenario) -> AllowedArea | None:
     cfg = resolved.config
     if not cfg.fence.enabled:
         return None
-    return build_area(cfg.fence, LocalFrame(cfg.hil.datum), resolved.source.parent)
+    return build_fence_area(cfg.fence, LocalFrame(cfg.hil.datum), resolved.source.parent)
 
 
 def load_truth(path: Path) -> dict[str, np.ndarray]:

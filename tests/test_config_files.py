@@ -11,7 +11,8 @@ import pytest
 import yaml
 
 from hil.scenario import resolve
-from onboard.core.schema import ConfigError, load
+from onboard.app.files import load
+from onboard.core.schema import ConfigError
 from onboard.core.vessel import VesselParams
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -28,6 +28,7 @@ from hil.sensors import (
     SensorConfig,
     SensorSuite,
 )
+from onboard.app.files import load
 from onboard.core.estimate import NavState, nav_from_body_state
 from onboard.core.estimator import (
     EstimatorConfig,
@@ -36,7 +37,7 @@ from onboard.core.estimator import (
     HeadingSample,
     StateEstimator,
 )
-from onboard.core.schema import ConfigError, build, load
+from onboard.core.schema import ConfigError, build
 from onboard.core.vessel import VesselModel, VesselParams
 
 VESSEL_FILE = Path(__file__).resolve().parents[1] / "config" / "vessels" / "paper-model.yaml"

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from onboard.app.files import build_fence_area, load_plan_zones
 from onboard.core.fence import (
     AllowedArea,
     Circle,
@@ -22,7 +23,6 @@ from onboard.core.fence import (
     Polygon,
     PolygonZone,
     build_area,
-    load_plan_zones,
     path_leaves_area,
     polygon_problem,
     stopping_distance_m,
@@ -138,15 +138,13 @@ def _geo(points: list[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
 def test_invalid_fences_fail_with_one_line() -> None:
     bow = PolygonZone(_geo([(0, 0), (100, 100), (100, 0), (0, 100)]))
     with pytest.raises(FenceError, match="intersects itself"):
-        build_area(FenceConfig(inclusion_polygons=(bow,)), FRAME, Path("."))
+        build_area(FenceConfig(inclusion_polygons=(bow,)), FRAME)
     square = PolygonZone(_geo(SQUARE))
     big = CircleZone(FRAME.to_geodetic(50, 50), 500.0)
     with pytest.raises(FenceError, match="empty"):
-        build_area(
-            FenceConfig(inclusion_polygons=(square,), exclusion_circles=(big,)), FRAME, Path(".")
-        )
+        build_area(FenceConfig(inclusion_polygons=(square,), exclusion_circles=(big,)), FRAME)
     with pytest.raises(FenceError, match="no inclusion"):
-        build_area(FenceConfig(exclusion_circles=(big,)), FRAME, Path("."))
+        build_area(FenceConfig(exclusion_circles=(big,)), FRAME)
 
 
 def test_qgc_plan_import(tmp_path: Path) -> None:
@@ -174,9 +172,11 @@ def test_qgc_plan_import(tmp_path: Path) -> None:
         },
     }  # fmt: skip
     (tmp_path / "bay.plan").write_text(json.dumps(plan))
-    inc_p, inc_c, exc_p, exc_c = load_plan_zones(tmp_path / "bay.plan")
-    assert (len(inc_p), len(inc_c), len(exc_p), len(exc_c)) == (1, 1, 1, 1)
-    area = build_area(FenceConfig(plan_file="bay.plan"), FRAME, tmp_path)
+    zones = load_plan_zones(tmp_path / "bay.plan")
+    counts = [len(zones.inclusion_polygons), len(zones.inclusion_circles)]
+    counts += [len(zones.exclusion_polygons), len(zones.exclusion_circles)]
+    assert counts == [1, 1, 1, 1]
+    area = build_fence_area(FenceConfig(plan_file="bay.plan"), FRAME, tmp_path)
     assert area.signed_distance(0, 0) == pytest.approx(450.0 - 0.0, abs=0.5) or (
         area.signed_distance(0, 0) > 0
     )

@@ -89,7 +89,8 @@ def test_fleet_config_errors_name_file_key_and_reason(
 def test_field_fleet_slots_follow_method_6_1() -> None:
     """Field test: USV2 at -135 deg is port back, USV3 at +135 deg starboard back, 300 m."""
     from onboard.app.config import FleetConfig
-    from onboard.core.schema import build, load_yaml_file
+    from onboard.app.files import load_yaml_file
+    from onboard.core.schema import build
 
     path = CONFIG / "fleets" / "paper-field.yaml"
     fleet = build(FleetConfig, load_yaml_file(path), str(path))

@@ -16,13 +16,12 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from onboard.app.files import load, load_yaml_file
 from onboard.core.schema import (
     ConfigError,
     build,
     deep_merge,
     integer,
-    load,
-    load_yaml_file,
     load_yaml_text,
     num,
     to_plain,

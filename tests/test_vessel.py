@@ -11,7 +11,7 @@ import pytest
 
 from hil.plant import CurrentConfig, Plant, PlantState, WindConfig
 from hil.scenario import plant_params_from_vessel
-from onboard.core.schema import load
+from onboard.app.files import load
 from onboard.core.vessel import VesselModel, VesselParams, froude_scaled
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,15 +15,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from onboard.app.files import build_fence_area, load_yaml_file
 from onboard.core.autopilot import AutopilotConfig
 from onboard.core.control import LimitsConfig
 from onboard.core.estimator import EstimatorConfig
-from onboard.core.fence import AllowedArea, FenceConfig, FenceError, build_area, path_leaves_area
+from onboard.core.fence import AllowedArea, FenceConfig, FenceError, path_leaves_area
 from onboard.core.formation import FormationSpec, Slot, check_offsets_feasible
 from onboard.core.geo import GeoDatum, LocalFrame
 from onboard.core.path import OffsetPath, PathSpec, build_path
 from onboard.core.path import Path as Track
-from onboard.core.schema import ConfigError, build, integer, load_yaml_file, num
+from onboard.core.schema import ConfigError, build, integer, num
 from onboard.core.supervisor import FailsafeConfig
 from onboard.core.thrusters import ThrusterConfig, achievable_limits
 from onboard.core.tick import TickSetup
@@ -307,7 +308,7 @@ def _resolve_fence(
     if not fence.enabled:
         return None, ()
     try:
-        area = build_area(fence, frame, Path(source).parent)
+        area = build_fence_area(fence, frame, Path(source).parent)
     except FenceError as exc:
         raise ConfigError(source, "fence", str(exc)) from exc
     reference = build_path(spec)

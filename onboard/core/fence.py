@@ -34,7 +34,6 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path as FsPath
 from typing import Literal
 
 import numpy as np
@@ -96,21 +95,29 @@ class FenceError(ValueError):
     """An invalid fence, or a start-up check that fails: one line saying why."""
 
 
-def load_plan_zones(
-    path: FsPath,
-) -> tuple[list[PolygonZone], list[CircleZone], list[PolygonZone], list[CircleZone]]:
-    """The geoFence section of a QGroundControl .plan file (JSON, version 2).
+@dataclass(frozen=True, slots=True)
+class PlanZones:
+    """The zones of a QGroundControl .plan file's geoFence section."""
+
+    inclusion_polygons: tuple[PolygonZone, ...] = ()
+    inclusion_circles: tuple[CircleZone, ...] = ()
+    exclusion_polygons: tuple[PolygonZone, ...] = ()
+    exclusion_circles: tuple[CircleZone, ...] = ()
+
+
+def parse_plan_zones(text: str, source: str) -> PlanZones:
+    """The geoFence section of a QGroundControl .plan file's text (JSON, version 2).
 
     geoFence.polygons: [{"inclusion": bool, "polygon": [[lat, lon], ...], "version": 1}],
     geoFence.circles: [{"inclusion": bool, "circle": {"center": [lat, lon], "radius": m}}].
     """
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise FenceError(f"cannot read QGC plan {str(path)!r}: {exc}") from exc
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise FenceError(f"cannot read QGC plan {source!r}: {exc}") from exc
     fence = doc.get("geoFence") if isinstance(doc, dict) else None
     if not isinstance(fence, dict):
-        raise FenceError(f"{path}: no geoFence section (is it a QGroundControl .plan?)")
+        raise FenceError(f"{source}: no geoFence section (is it a QGroundControl .plan?)")
     inc_p: list[PolygonZone] = []
     exc_p: list[PolygonZone] = []
     inc_c: list[CircleZone] = []
@@ -127,8 +134,8 @@ def load_plan_zones(
             zone = CircleZone((lat, lon), float(c["radius"]))
             (inc_c if item.get("inclusion", True) else exc_c).append(zone)
     except (KeyError, TypeError, ValueError) as exc:
-        raise FenceError(f"{path}: a geoFence {where} entry is malformed ({exc!r})") from exc
-    return inc_p, inc_c, exc_p, exc_c
+        raise FenceError(f"{source}: a geoFence {where} entry is malformed ({exc!r})") from exc
+    return PlanZones(tuple(inc_p), tuple(inc_c), tuple(exc_p), tuple(exc_c))
 
 
 # ---- geometry (local NED metres) ---------------------------------------------------------------
@@ -301,16 +308,14 @@ class AllowedArea:
         return False
 
 
-def build_area(cfg: FenceConfig, frame: LocalFrame, base_dir: FsPath) -> AllowedArea:
-    """The allowed area of a fence config in a boat's local frame; FenceError if invalid."""
-    inc_p, inc_c = list(cfg.inclusion_polygons), list(cfg.inclusion_circles)
-    exc_p, exc_c = list(cfg.exclusion_polygons), list(cfg.exclusion_circles)
-    if cfg.plan_file:
-        more = load_plan_zones((base_dir / cfg.plan_file).resolve())
-        inc_p += more[0]
-        inc_c += more[1]
-        exc_p += more[2]
-        exc_c += more[3]
+def build_area(cfg: FenceConfig, frame: LocalFrame, plan: PlanZones | None = None) -> AllowedArea:
+    """The allowed area of a fence config (and the zones of its plan file, read by the caller)
+    in a boat's local frame; FenceError if invalid."""
+    plan = plan or PlanZones()
+    inc_p = [*cfg.inclusion_polygons, *plan.inclusion_polygons]
+    inc_c = [*cfg.inclusion_circles, *plan.inclusion_circles]
+    exc_p = [*cfg.exclusion_polygons, *plan.exclusion_polygons]
+    exc_c = [*cfg.exclusion_circles, *plan.exclusion_circles]
     if not (inc_p or inc_c):
         raise FenceError("the fence has no inclusion zone (the boat would be allowed nowhere)")
     area = AllowedArea()

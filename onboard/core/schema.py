@@ -19,11 +19,9 @@ import difflib
 import enum
 import math
 import operator
-import os
 import reprlib
 import types
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any, Final, Literal, TypeVar, Union, cast, get_args, get_origin, get_type_hints
 
 import yaml
@@ -34,8 +32,6 @@ __all__ = [
     "build",
     "deep_merge",
     "integer",
-    "load",
-    "load_yaml_file",
     "load_yaml_text",
     "num",
     "to_plain",
@@ -127,24 +123,6 @@ def load_yaml_text(text: str, source: str = "<string>") -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(source, "", f"expected a mapping at the top level, got {_describe(data)}")
     return data
-
-
-def load_yaml_file(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a YAML file that must hold a mapping; every failure is a ConfigError."""
-    source = os.fspath(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError as e:
-        raise ConfigError(source, "", "file not found") from e
-    except (OSError, UnicodeDecodeError) as e:
-        reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
-        raise ConfigError(source, "", f"cannot read file: {reason}") from e
-    return load_yaml_text(text, source)
-
-
-def load(cls: type[T], path: str | os.PathLike[str]) -> T:
-    """Shorthand for ``build(cls, load_yaml_file(path), str(path))``."""
-    return build(cls, load_yaml_file(path), os.fspath(path))
 
 
 # --------------------------------------------------------------------------- building
