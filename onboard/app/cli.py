@@ -11,7 +11,7 @@ import threading
 import yaml
 
 from onboard.app.config import ResolvedShip, load_ship
-from onboard.core.path import OffsetPath, build_path
+from onboard.core.path import build_path
 from onboard.core.schema import ConfigError, to_plain
 from onboard.core.vessel import VesselModel
 from onboard.io.clock import Clock, MonotonicClock, SharedClock
@@ -64,7 +64,7 @@ def _fleet_lines(ship: ResolvedShip) -> list[str]:
     spec = fleet.config.formation
     co = spec.coordination
     slot = fleet.slot
-    offset = OffsetPath(build_path(ship.path), slot.lateral_m)
+    offset = ship.own_path()
     fx, fy = offset.sample(2)
     z = fleet.zenoh
     return [

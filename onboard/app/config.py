@@ -22,15 +22,15 @@ from onboard.core.estimator import EstimatorConfig
 from onboard.core.fence import AllowedArea, FenceConfig, FenceError, path_leaves_area
 from onboard.core.formation import FormationSpec, Slot, check_offsets_feasible
 from onboard.core.geo import GeoDatum, LocalFrame
-from onboard.core.path import OffsetPath, PathSpec, build_path
 from onboard.core.path import Path as Track
+from onboard.core.path import PathSpec, build_path, slot_path
 from onboard.core.schema import ConfigError, build, integer, num
 from onboard.core.supervisor import FailsafeConfig
 from onboard.core.thrusters import ThrusterConfig, achievable_limits
 from onboard.core.tick import TickSetup
 from onboard.core.vessel import VesselParams
 from onboard.io.link_config import LinkConfig
-from onboard.io.peers import ZenohConfig
+from onboard.io.zenoh_config import ZenohConfig
 
 
 @dataclass(frozen=True)
@@ -231,6 +231,10 @@ class ResolvedShip:
     def lateral_offset_m(self) -> float:
         return 0.0 if self.fleet is None else self.fleet.slot.lateral_m
 
+    def own_path(self) -> Track:
+        """The path this boat follows: the reference, or its slot's offset of it."""
+        return slot_path(build_path(self.path), self.lateral_offset_m)
+
 
 def with_thruster_limits(cfg: AutopilotConfig, thrusters: ThrusterConfig) -> AutopilotConfig:
     """The controller's saturation limits: the thruster model's, or tighter ones if configured."""
@@ -311,8 +315,7 @@ def _resolve_fence(
         area = build_fence_area(fence, frame, Path(source).parent)
     except FenceError as exc:
         raise ConfigError(source, "fence", str(exc)) from exc
-    reference = build_path(spec)
-    own = reference if fleet is None else OffsetPath(reference, fleet.slot.lateral_m)
+    own = slot_path(build_path(spec), 0.0 if fleet is None else fleet.slot.lateral_m)
     xs, ys = own.sample(2000)
     outside = path_leaves_area(area, list(zip(xs.tolist(), ys.tolist(), strict=True)))
     if outside is None:
@@ -351,15 +354,11 @@ def _resolve_fleet(
 def tick_setup(ship: ResolvedShip) -> TickSetup:
     """The tick's view of a ship file."""
     cfg = ship.config
-    reference = build_path(ship.path)
-    own_path: Track = (
-        OffsetPath(reference, ship.lateral_offset_m) if ship.lateral_offset_m else reference
-    )
     fleet = ship.fleet
     return TickSetup(
         boat_id=cfg.boat_id,
         vessel=ship.vessel,
-        path=own_path,
+        path=ship.own_path(),
         autopilot=ship.autopilot,
         estimator=cfg.estimator,
         failsafe=cfg.failsafe,

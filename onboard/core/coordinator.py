@@ -17,7 +17,6 @@ Which neighbours count (METHOD 6.3 and issue #4):
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import dataclass
 
@@ -35,8 +34,6 @@ from onboard.core.geo import LocalFrame
 from onboard.core.path import Path
 from onboard.core.peer_codec import PeerSample, StatusFlags
 from onboard.core.peer_table import PeerTable
-
-log = logging.getLogger("usv.fleet")
 
 _NOT_IN_FORMATION = StatusFlags.FAILSAFE | StatusFlags.PATH_COMPLETE
 _MAX_AGE_SAMPLES = 200_000

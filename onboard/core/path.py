@@ -368,3 +368,8 @@ def build_path(spec: PathSpec) -> StraightPath | SplinePath:
     if len(spec.waypoints) == 2:
         return StraightPath(spec.waypoints[0], spec.waypoints[1])
     return SplinePath(spec.waypoints)
+
+
+def slot_path(reference: Path, lateral_offset_m: float) -> Path:
+    """The path a boat follows: the reference, or its formation slot's offset of it."""
+    return OffsetPath(reference, lateral_offset_m) if lateral_offset_m else reference
