@@ -435,3 +435,34 @@ def test_formation_run_writes_the_formation_figures(tmp_path: Path) -> None:
     }  # fmt: skip
     for name in ("track", "formation_error", "heading_error", "speed_error"):
         assert (tmp_path / "out" / f"{name}.png").stat().st_size > 10_000
+
+
+# --- fence -----------------------------------------------------------------------------------
+
+
+class _HalfPlane:
+    """Allowed: x <= 10 m, so the signed distance is 10 - x."""
+
+    def signed_distance(self, x: float, y: float) -> float:
+        return 10.0 - x
+
+
+def test_fence_metrics_count_entries_outside_and_the_smallest_margin() -> None:
+    from hil.metrics import fence_metrics
+
+    x = np.array([0.0, 5.0, 12.0, 8.0, 11.0, 10.5, 3.0])
+    m = fence_metrics(_HalfPlane(), x, np.zeros_like(x))
+    assert m == {"fence_min_margin_m": -2.0, "fence_breaches": 2.0}
+    # A run that starts outside has gone outside once already.
+    m = fence_metrics(_HalfPlane(), np.array([11.0, 9.0]), np.zeros(2))
+    assert m == {"fence_min_margin_m": -1.0, "fence_breaches": 1.0}
+
+
+def test_fence_metrics_of_an_area_from_the_fence_code() -> None:
+    from hil.metrics import fence_metrics
+    from onboard.core.fence import AllowedArea, Circle
+
+    area = AllowedArea([Circle(0.0, 0.0, 100.0)], [Circle(50.0, 0.0, 10.0)])
+    x = np.array([0.0, 30.0, 45.0, 70.0])
+    m = fence_metrics(area, x, np.zeros_like(x))
+    assert m == {"fence_min_margin_m": pytest.approx(-5.0), "fence_breaches": 1.0}

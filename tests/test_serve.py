@@ -2,7 +2,10 @@
 
 Each run is a 10-20 s scenario at 5x real time, so every wall-clock wait is bounded and short.
 Assertions use simulated time (message time stamps, the clock file, the truth CSV), never the
-wall clock, so a slow machine makes the runs lag, not fail.
+wall clock, so a slow machine makes the runs lag, not fail. The peer on the link keeps the
+emulator's lockstep as `usv-onboard` does (onboard.io.clock): simulated time starts when the peer
+is up and does not run ahead of it, so what the peer does happens at the same simulated times
+however loaded the machine is. How fast `usv-hil serve` runs is measured in bench/bench_serve.py.
 """
 
 from __future__ import annotations
@@ -25,19 +28,21 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from hil.boat import TRUTH_COLUMNS, forces_from_outputs
 from hil.faults import FaultSpec, FaultyTransport
 from hil.fc_emulator import EmulatorConfig, FlightControllerEmulator
 from hil.scenario import ResolvedScenario, load_scenario, resolve_mapping
-from hil.serve import TRUTH_COLUMNS, ServeResult, forces_from_outputs, serve
+from hil.serve import ServeResult, serve
 from onboard.core.schema import ConfigError, build, deep_merge
 from onboard.core.thrusters import ThrusterConfig, normalised_to_forces
-from onboard.io.clock import SharedClock
+from onboard.io.clock import AckFollower, SharedClock, ack_path_for
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE_SCENARIO = ROOT / "config" / "scenarios" / "paper-straight.yaml"
 SPEED = 5.0
 UINT16_MAX = 65535
 WALL_MARGIN_S = 20.0  # beyond the nominal wall duration of a run, before a test gives up
+BOAT = "usv1"
 
 
 def scenario(
@@ -67,34 +72,55 @@ class Run:
         doc: dict[str, Any] = json.loads((self.out / "serve.json").read_text())
         return doc
 
+    @property
+    def ack_path(self) -> Path:
+        return ack_path_for(self.clock_path, BOAT)
+
 
 @contextmanager
-def serving(tmp_path: Path, resolved: ResolvedScenario) -> Iterator[Run]:
-    """serve() in a thread; yields once the link exists; joins (bounded) on exit."""
-    run = Run(tmp_path / "out", tmp_path / "links" / "usv1.pty", tmp_path / "clock")
+def serving(
+    tmp_path: Path, resolved: ResolvedScenario, stall_wall_s: float = WALL_MARGIN_S
+) -> Iterator[Run]:
+    """serve() in a thread; yields once the link exists; joins (bounded) on exit.
+
+    Simulated time starts once the boat's peer has created its ack file, and the lockstep waits
+    for a silent peer for `stall_wall_s` of wall time before it lets time go on without it: the
+    test's own margin by default, so that a stalled test slows the scenario down rather than
+    missing part of it; AckFollower.STALL_WALL_S (what the rig uses) for a peer that is killed.
+    """
+    run = Run(tmp_path / "out", tmp_path / "links" / f"{BOAT}.pty", tmp_path / "clock")
     ready = threading.Event()
     stop = threading.Event()
 
     def target() -> None:
         try:
-            run.result = serve(resolved, run.out, run.link.parent, run.clock_path, stop, ready.set)
+            run.result = serve(
+                resolved, run.out, run.link.parent, run.clock_path, stop, ready.set, WALL_MARGIN_S
+            )
         except BaseException as exc:
             run.error = exc
             ready.set()
 
-    thread = threading.Thread(target=target, name="serve", daemon=True)
-    thread.start()
-    assert ready.wait(10.0), "serve never became ready"
-    if run.error is not None:
-        raise run.error
-    try:
-        yield run
-    finally:
-        thread.join(resolved.config.duration_s / SPEED + WALL_MARGIN_S)
-        if thread.is_alive():
-            stop.set()
-            thread.join(10.0)
-            pytest.fail("serve did not finish in time")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(AckFollower, "STALL_WALL_S", stall_wall_s)
+        thread = threading.Thread(target=target, name="serve", daemon=True)
+        thread.start()
+        assert ready.wait(10.0), "serve never became ready"
+        if run.error is not None:
+            raise run.error
+        finished = False
+        try:
+            yield run
+            finished = True
+        finally:
+            if not finished:
+                stop.set()  # the test failed: end the run now rather than wait it out
+            # The hold for the peer, then the run at SPEED, then the margin.
+            thread.join(WALL_MARGIN_S + resolved.config.duration_s / SPEED + WALL_MARGIN_S)
+            if thread.is_alive():
+                stop.set()
+                thread.join(10.0)
+                pytest.fail("serve did not finish in time")
     if run.error is not None:
         raise run.error
     assert run.result is not None
@@ -102,10 +128,15 @@ def serving(tmp_path: Path, resolved: ResolvedScenario) -> Iterator[Run]:
 
 @dataclass
 class Client:
-    """A ground-control-like pymavlink peer on the boat's pty, timed by the clock file."""
+    """A ground-control-like pymavlink peer on the boat's pty, timed by the clock file.
+
+    It acknowledges every clock reading in its ack file, as `usv-onboard` acknowledges its
+    ticks: the emulator does not run more than a control period ahead of it.
+    """
 
     link: Path
     clock_path: Path
+    ack_path: Path
     received: list[tuple[float, Any]] = field(default_factory=list)  # (clock at receipt, msg)
     clock_samples: list[float] = field(default_factory=list)
 
@@ -113,20 +144,25 @@ class Client:
         self.conn: Any = mavutil.mavlink_connection(
             str(self.link), baud=921600, source_system=255, source_component=191
         )
-        self.clock = SharedClock(self.clock_path)
+        self.clock = SharedClock(self.clock_path, self.ack_path)
         self._next_heartbeat_s = 0.0
 
     def close(self) -> None:
+        # A peer that is done releases the lockstep: the rest of the scenario runs unwaited.
+        self.clock.tick_done(math.inf)
         self.conn.close()
         self.clock.close()
 
     def now_s(self) -> float:
         t = self.clock.now_s()
+        self.clock.tick_done(t)
         self.clock_samples.append(t)
         return t
 
     def pump(self, wait_s: float = 0.004) -> None:
-        """Receive what is there (waiting at most wait_s wall for the first message)."""
+        """Acknowledge the clock, then receive what is there (waiting at most wait_s wall for
+        the first message): the emulator goes on only while the client keeps acknowledging."""
+        self.now_s()
         msg = self.conn.recv_match(blocking=True, timeout=wait_s)
         while msg is not None:
             mtype = msg.get_type()
@@ -142,9 +178,15 @@ class Client:
             )
             self._next_heartbeat_s = t + 1.0
 
+    def heartbeats(self) -> list[float]:
+        """Clock readings at which a HEARTBEAT came in."""
+        return [t for t, m in self.received if m.get_type() == "HEARTBEAT"]
+
     def wait_heartbeat(self) -> None:
-        msg = self.conn.wait_heartbeat(timeout=10.0)
-        assert msg is not None, "no HEARTBEAT from the emulator"
+        deadline = time.monotonic() + WALL_MARGIN_S
+        while not self.heartbeats():
+            assert time.monotonic() < deadline, "no HEARTBEAT from the emulator"
+            self.pump()
 
     def request_rates(self, rates_hz: dict[str, float]) -> None:
         pending = {getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"): hz for name, hz in rates_hz.items()}
@@ -193,7 +235,7 @@ class Client:
 
 @contextmanager
 def client(run: Run) -> Iterator[Client]:
-    c = Client(run.link, run.clock_path)
+    c = Client(run.link, run.clock_path, run.ack_path)
     try:
         yield c
     finally:
@@ -258,6 +300,7 @@ def test_serve_override_telemetry_and_onboard_values(tmp_path: Path) -> None:
     # The clock advanced through the whole run, and finished.
     assert run.result is not None and run.result.sim_time_s == pytest.approx(20.0)
     samples = np.asarray(c.clock_samples)
+    assert samples[0] < 0.1  # held at t = 0 until the client was there (then the lead)
     assert np.all(np.diff(samples) >= 0.0) and samples[-1] >= 19.5
     with _clock(run.clock_path) as clk:
         assert clk.finished() and clk.now_s() == pytest.approx(20.0)
@@ -302,7 +345,9 @@ def test_serve_override_telemetry_and_onboard_values(tmp_path: Path) -> None:
     counters = run.serve_json()["boats"]["usv1"]
     assert counters["bytes_in"] > 0 and counters["bytes_out"] > 0
     assert counters["dropped_frames"] == 0
-    assert run.serve_json()["achieved_speed_factor"] == pytest.approx(SPEED, rel=0.2)
+    doc = run.serve_json()
+    assert doc["sim_time_s"] == pytest.approx(20.0) and doc["speed_factor"] == SPEED
+    assert doc["achieved_speed_factor"] == pytest.approx(doc["sim_time_s"] / doc["wall_time_s"])
 
 
 def test_serve_telemetry_stop_gnss_dropout_nan_position(tmp_path: Path) -> None:
@@ -314,9 +359,10 @@ def test_serve_telemetry_stop_gnss_dropout_nan_position(tmp_path: Path) -> None:
     resolved = scenario(16.0, {"faults": faults})
     with serving(tmp_path, resolved) as run, client(run) as c:
         c.wait_heartbeat()
-        t_req = c.now_s()
         c.request_rates({"ATTITUDE": 20.0, "GLOBAL_POSITION_INT": 10.0, "GPS_RAW_INT": 5.0})
-        assert t_req < 2.5, "client too slow to start before the first fault"
+        # In lockstep the emulator answers within a few plant steps of simulated time.
+        t_rates = c.now_s()
+        assert t_rates < 2.5, f"rates accepted at t = {t_rates:.2f} s, not before the faults"
         c.run_until(15.5, lambda t: None)
     truth = run.truth()
 
@@ -385,31 +431,37 @@ def test_serve_survives_corrupt_bytes(tmp_path: Path) -> None:
         assert faults_seen.get(key, 0) > 0, key
     assert boat["emulator"].get("rx_bad_frame", 0) + boat["emulator"].get("rx_garbage_bytes", 0)
     # The client still hears the boat (lost frames are expected, exceptions are not).
-    assert any(m.get_type() == "HEARTBEAT" for _, m in c.received)
+    assert any(t > sent[0] + 1.0 for t in c.heartbeats())
     assert sum(1 for _, m in c.received if m.get_type() == "ATTITUDE") >= 20
-    # Most overrides still get through, and the boat goes.
-    assert sent[0] < 6.0, "client too slow to start"
+    # Most overrides still get through, over most of the run, and the boat goes.
     steady = rows(truth, sent[0] + 1.0, 10.0)
+    assert len(steady) >= 100, f"overrides from t = {sent[0]:.2f} s leave under 5 s to judge"
     assert np.mean(steady["override_active"]) > 0.9
     assert truth["u_mps"][-1] > truth["u_mps"][0] + 1.0
 
 
+# An onboard process as far as the emulator can tell: heartbeats, full-throttle overrides and
+# the lockstep's acknowledgements, until it SIGKILLs itself at t_kill (simulated).
 _ONBOARD_STANDIN = """
-import sys, time
+import os, signal, sys, time
 from pathlib import Path
 from pymavlink import mavutil
 from onboard.io.clock import SharedClock
-link, clock = Path(sys.argv[1]), Path(sys.argv[2])
+link, clock, ack = (Path(arg) for arg in sys.argv[1:4])
+t_kill = float(sys.argv[4])
 deadline = time.monotonic() + 30.0
 while not (link.exists() and clock.exists()) and time.monotonic() < deadline:
     time.sleep(0.01)
 conn = mavutil.mavlink_connection(str(link), baud=921600, source_system=255, source_component=191)
-clk = SharedClock(clock)
+clk = SharedClock(clock, ack)
 next_hb = next_ov = 0.0
 print("connected", clk.now_s(), flush=True)
 while not clk.finished():
     conn.recv_match(blocking=True, timeout=0.005)
     t = clk.now_s()
+    if t >= t_kill:
+        print("killed", t, flush=True)
+        os.kill(os.getpid(), signal.SIGKILL)  # no goodbye, the pty just goes quiet
     if t >= next_hb:
         conn.mav.heartbeat_send(18, 8, 0, 0, 4)
         next_hb = t + 1.0
@@ -417,32 +469,33 @@ while not clk.finished():
         chans = [1500, 65535, 1900] + [65535] * 5
         conn.mav.rc_channels_override_send(1, 1, *chans)
         next_ov = t + 0.05
+    clk.tick_done(t)
 """
 
 
 def test_serve_neutralises_after_onboard_sigkill_and_accepts_a_new_one(tmp_path: Path) -> None:
     resolved = scenario(20.0, {})
-    link, clock_path = tmp_path / "links" / "usv1.pty", tmp_path / "clock"
+    link, clock_path = tmp_path / "links" / f"{BOAT}.pty", tmp_path / "clock"
+    ack = ack_path_for(clock_path, BOAT)
     standin = subprocess.Popen(
-        [sys.executable, "-c", _ONBOARD_STANDIN, str(link), str(clock_path)],
+        [sys.executable, "-c", _ONBOARD_STANDIN, str(link), str(clock_path), str(ack), "4.0"],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
     )
     try:
-        with serving(tmp_path, resolved) as run:
+        # The rig's lockstep: time goes on half a wall second after the stand-in falls silent.
+        with serving(tmp_path, resolved, AckFollower.STALL_WALL_S) as run:
             assert standin.stdout is not None
-            line = standin.stdout.readline()  # bounded: the stand-in gives up after 30 s
+            # Bounded: the stand-in gives up waiting for the link after 30 s, and the emulator
+            # waits for no acknowledgement once the stand-in is dead.
+            line = standin.stdout.readline()
             assert line.startswith("connected"), line
-            with _clock(clock_path) as clk:
-                deadline = time.monotonic() + WALL_MARGIN_S
-                while clk.now_s() < float(line.split()[1]) + 2.0 and time.monotonic() < deadline:
-                    time.sleep(0.01)
-                standin.kill()  # SIGKILL: no goodbye, the pty just goes quiet
-                standin.wait(10.0)
-                t_kill = clk.now_s()
-            assert t_kill < 13.0, "stand-in too slow to start"
+            line = standin.stdout.readline()
+            assert line.startswith("killed"), line
+            t_kill = float(line.split()[1])
+            assert standin.wait(WALL_MARGIN_S) == -signal.SIGKILL
             # The link outlives the dead process: a new one connects and is heard.
             with client(run) as c:
                 c.wait_heartbeat()
@@ -452,13 +505,15 @@ def test_serve_neutralises_after_onboard_sigkill_and_accepts_a_new_one(tmp_path:
             standin.kill()
             standin.wait()
     truth = run.truth()
+    assert 4.0 <= t_kill < 4.2  # the stand-in's last clock reading
     before = rows(truth, t_kill - 1.0, t_kill - 0.2)
+    assert len(before) > 0
     assert np.all(before["override_active"] == 1) and np.all(before["throttle"] == 1.0)
     after = rows(truth, t_kill + 3.5, 20.0)
     assert len(after) > 0
     assert np.all(after["override_active"] == 0) and np.all(after["throttle"] == 0.0)
     assert np.allclose(np.diff(truth["t_s"]), 0.05)  # time never stopped
-    assert sum(1 for _, m in c.received if m.get_type() == "HEARTBEAT") >= 2
+    assert sum(1 for t in c.heartbeats() if t > t_kill) >= 2
 
 
 def test_serve_two_boats_faults_per_boat(tmp_path: Path) -> None:
@@ -505,13 +560,14 @@ def test_cli_serve_stops_cleanly_on_sigterm(tmp_path: Path) -> None:
     )
     try:
         deadline = time.monotonic() + 30.0
-        while not (link.exists() and clock.exists()) and time.monotonic() < deadline:
+        while not (link.exists() and clock.exists()):
             assert proc.poll() is None, proc.communicate()[0]
+            assert time.monotonic() < deadline, "serve never created its link and clock"
             time.sleep(0.02)
         with _clock(clock) as clk:
-            while clk.now_s() < 1.0 and time.monotonic() < deadline:
+            while clk.now_s() < 1.0:
+                assert time.monotonic() < deadline, "the clock never reached 1 s"
                 time.sleep(0.02)
-            assert clk.now_s() >= 1.0
             proc.send_signal(signal.SIGTERM)
             output, _ = proc.communicate(timeout=20.0)
             assert proc.returncode == 0, output
