@@ -3,6 +3,10 @@
 :func:`decode` is pure: a pymavlink message object in, a typed message (or None) out. Each
 plausibility rule is stated where it is applied; a message that fails one is dropped, not
 clamped, because a corrupted value that passed the CRC is still not a measurement.
+
+Imports no pymavlink (``decode`` reads the message's attributes only), so code that consumes
+telemetry, and its tests, need not have it; tests/test_fc_session.py checks the MAVLink
+numbers written out here against the dialect.
 """
 
 from __future__ import annotations
@@ -11,9 +15,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-
 UINT16_MAX = 65535
+MAV_MODE_FLAG_SAFETY_ARMED = 128  # MAV_MODE_FLAG (MAVLink common.xml)
 
 # ---- plausibility limits (each rule documented where it is applied) ------------------------
 MAX_SPEED_MPS = 100.0  # no surface vessel of ours; int16 cm/s would allow 327 m/s of garbage
@@ -40,7 +43,7 @@ class Heartbeat:
 
     @property
     def armed(self) -> bool:
-        return bool(self.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
 
 
 @dataclass(frozen=True)
