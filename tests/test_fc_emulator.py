@@ -342,14 +342,56 @@ def test_broken_sensor_values_go_on_the_wire_without_raising() -> None:
     assert gp.lat == 0 and gp.hdg == UINT16_MAX and gp.vx == 32767
 
 
+def assert_no_internal_error(emu: FlightControllerEmulator) -> None:
+    """The emulator catches its own exceptions so as to keep running; only its counters tell."""
+    assert emu.internal_errors() == {}, emu.counters
+
+
 @settings(max_examples=200, deadline=None)
 @given(data=st.binary(max_size=2000), chunk=st.integers(min_value=1, max_value=300))
 def test_arbitrary_bytes_never_raise(data: bytes, chunk: int) -> None:
     emu = FlightControllerEmulator(EmulatorConfig())
+    gcs = Encoder()
     for k in range(0, len(data), chunk):
         emu.receive(data[k : k + chunk], 0.0)
-    emu.outputs(0.0)
+    # Then a valid frame, so that the handlers run too, behind whatever the garbage left.
+    emu.receive(bytes(300) + gcs.heartbeat() + gcs.set_interval(30, 100_000), 0.1)
+    emu.outputs(0.1)
+    emu.tick(0.1, SENSORS)
+    assert emu.counters.get("rx_COMMAND_LONG") == 1
+    assert_no_internal_error(emu)
+
+
+@pytest.mark.parametrize(
+    ("target", "counter"),
+    [
+        ("_handle", "rx_handler_error"),  # a message handler
+        ("_scanner", "rx_internal_error"),  # the frame scanner under receive()
+        ("_encode", "tx_encode_error_HEARTBEAT"),  # a telemetry encoder under tick()
+    ],
+)
+def test_an_exception_inside_the_emulator_fails_the_check(
+    monkeypatch: pytest.MonkeyPatch, target: str, counter: str
+) -> None:
+    """What makes the checks above able to fail: a swallowed exception is in the counters."""
+
+    def boom(*args: object) -> Any:
+        raise RuntimeError("emulator bug")
+
+    class Broken:
+        def feed(self, data: bytes) -> Any:
+            raise RuntimeError("emulator bug")
+
+    emu = FlightControllerEmulator(EmulatorConfig())
+    if target == "_scanner":
+        monkeypatch.setattr(emu, "_scanner", Broken())
+    else:
+        monkeypatch.setattr(emu, target, boom)
+    emu.receive(Encoder().heartbeat(), 0.0)
     emu.tick(0.0, SENSORS)
+    assert emu.internal_errors().get(counter, 0) >= 1
+    with pytest.raises(AssertionError):
+        assert_no_internal_error(emu)
 
 
 @settings(max_examples=50, deadline=None)
@@ -372,6 +414,7 @@ def test_valid_frames_survive_interleaved_garbage(seed: int) -> None:
         emu.receive(bytes(stream[k : k + size]), 0.0)
         k += size
     assert emu.counters.get("rx_RC_CHANNELS_OVERRIDE", 0) >= 0.95 * n_frames
+    assert_no_internal_error(emu)
 
 
 def test_split_frames_reassemble() -> None:
@@ -381,3 +424,4 @@ def test_split_frames_reassemble() -> None:
     for b in data:
         emu.receive(bytes([b]), 0.0)
     assert emu.counters["rx_RC_CHANNELS_OVERRIDE"] == 20
+    assert_no_internal_error(emu)

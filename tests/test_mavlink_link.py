@@ -202,7 +202,7 @@ def test_commands_reach_the_mixer_with_the_requested_forces(rig_factory: Any, co
 
         def applied(t: float = throttle, s: float = steering) -> bool:
             out = rig.emu.outputs(rig.t)
-            return (
+            return bool(
                 out.override_active
                 and abs(out.throttle - t) < 0.011
                 and abs(out.steering - s) < 0.01
@@ -287,7 +287,7 @@ def test_one_percent_corruption_both_ways(rig_factory: Any) -> None:
     rig.command = (0.4, 0.1)
     rig.run(20.0)
     assert "internal_error" not in rig.link.counters
-    assert "rx_internal_error" not in rig.emu.counters
+    assert rig.emu.internal_errors() == {}
     sent = rig.emu.counters["tx_ATTITUDE"]
     got = len(rig.of(Attitude))
     survived = got / sent
@@ -516,5 +516,43 @@ def test_link_over_udp(tmp_path: Path) -> None:
                 link.poll(t)
                 assert t < 10.0 and time.monotonic() < real_deadline
             assert set(link.rate_results.values()) == {mavlink2.MAV_RESULT_ACCEPTED}
+        finally:
+            link.close()
+
+
+def test_sends_outside_open_and_close_are_counted_not_encoded(tmp_path: Path) -> None:
+    link = FlightControllerLink(LinkConfig(device=str(tmp_path / "fc")))
+    assert link.send_command(0.5, 0.0) is None
+    link.send_heartbeat()
+    link.send_statustext(mavlink2.MAV_SEVERITY_INFO, "hello")
+    with pytest.raises(ValueError):
+        link.send_named_float("much_too_long", 1.0, 0)  # a bad name raises, open or not
+    assert link.counters == {"tx_not_open": 3}
+    assert link.poll(0.0) == [] and link.last_command is None
+    assert link.session.take_outbox() == []
+
+
+def test_a_stalled_fc_port_drops_whole_frames_without_blocking(tmp_path: Path) -> None:
+    path = tmp_path / "fc"
+    with PtyTransport(path) as transport:
+        link = FlightControllerLink(LinkConfig(device=str(path)))
+        link.open()
+        try:
+            t0 = time.monotonic()
+            for _ in range(3000):  # nobody reads the FC side: the pty, then the backlog, fill
+                link.send_command(0.1, 0.0)
+            assert time.monotonic() - t0 < 2.0
+            sent, dropped = link.counters["tx_frames"], link.counters["tx_dropped_chunks"]
+            assert dropped > 0 and sent + dropped == 3000
+            emu = FlightControllerEmulator(EmulatorConfig())
+            real_deadline = time.monotonic() + REAL_BUDGET_S
+            while emu.counters.get("rx_RC_CHANNELS_OVERRIDE", 0) < sent:
+                select.select([transport.fileno()], [], [], 0.01)
+                emu.receive(transport.read(), 0.0)
+                link.poll(0.0)  # keeps the backlog moving
+                assert time.monotonic() < real_deadline
+            # Whole frames only: nothing was cut, so nothing after a drop was damaged either.
+            assert "rx_bad_frame" not in emu.counters and "rx_garbage_bytes" not in emu.counters
+            assert emu.internal_errors() == {}
         finally:
             link.close()
