@@ -1,8 +1,10 @@
 """Flight-controller adapter: MAVLink bytes <-> typed telemetry and stick commands.
 
-:class:`FlightControllerLink` composes the sans-I/O protocol (:class:`onboard.io.fc_session.
-FcSession`) with the bytes underneath (:class:`onboard.io.fc_transport.FcTransport`), fed the
-time by its caller. The parts, each importable on its own:
+:class:`FlightControllerLink` composes the sans-I/O protocol
+(:class:`~onboard.io.fc_session.FcSession`) with the bytes underneath
+(:class:`~onboard.io.fc_transport.FcTransport`), fed the time by its caller: what the transport
+reads goes to the session, and what the session's outbox holds after each call goes out. The
+parts, each importable on its own:
 
 * :mod:`onboard.io.link_config`: :class:`LinkConfig` and plain constants (no pymavlink),
 * :mod:`onboard.io.fc_messages`: the typed telemetry and :func:`decode`,
