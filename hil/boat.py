@@ -31,6 +31,7 @@ from hil.scenario import ResolvedScenario
 from hil.sensors import GnssMeasurement, SensorSuite
 from onboard.core.geo import LocalFrame
 from onboard.core.thrusters import ThrusterConfig, normalised_to_forces
+from onboard.io.mavframes import StatustextAssembler
 
 __all__ = [
     "TRACKED_VALUES",
@@ -72,8 +73,6 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     *TRACKED_VALUES,
 )
 
-_STATUSTEXT_CHUNK = 50
-_MAX_STATUSTEXT_CHUNKS = 8
 _FIX_3D = 3
 _HDOP_OK = 0.8
 
@@ -96,14 +95,14 @@ class _MessageTap:
     def __init__(self) -> None:
         self.values: dict[str, float] = {}
         self.counters: dict[str, int] = {}
-        self._chunks: dict[tuple[int, int, int], list[str]] = {}
+        self._texts = StatustextAssembler(self._count)
 
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
-    def take(self, msgs: list[Any]) -> list[tuple[int, int, str]]:
+    def take(self, msgs: list[Any]) -> list[Statustext]:
         """Update the latest values; return completed STATUSTEXTs (severity, src_system, text)."""
-        texts: list[tuple[int, int, str]] = []
+        texts: list[Statustext] = []
         for msg in msgs:
             if msg.get_type() == "NAMED_VALUE_FLOAT":
                 name = str(msg.name).rstrip("\x00")
@@ -111,30 +110,10 @@ class _MessageTap:
                     self.values[name] = float(msg.value)
                     self._count("named_value_float")
             else:
-                text = self._statustext(msg)
+                text = self._texts.add(msg)
                 if text is not None:
                     texts.append(text)
         return texts
-
-    def _statustext(self, msg: Any) -> tuple[int, int, str] | None:
-        text = str(msg.text).rstrip("\x00")
-        severity, src = int(msg.severity), int(msg.get_srcSystem())
-        text_id = int(getattr(msg, "id", 0) or 0)
-        self._count("statustext_chunks")
-        if text_id == 0:
-            return severity, src, text
-        # MAVLink 2 chunking: pieces share an id; a piece shorter than 50 bytes ends the text.
-        key = (src, int(msg.get_srcComponent()), text_id)
-        parts = self._chunks.setdefault(key, [])
-        if int(getattr(msg, "chunk_seq", 0) or 0) != len(parts):
-            self._count("statustext_chunks_lost")
-        parts.append(text)
-        if len(text) < _STATUSTEXT_CHUNK or len(parts) >= _MAX_STATUSTEXT_CHUNKS:
-            del self._chunks[key]
-            return severity, src, "".join(parts)
-        if len(self._chunks) > 16:  # senders that never finish their texts
-            self._chunks.pop(next(iter(self._chunks)))
-        return None
 
 
 def _fmt(value: float) -> str:

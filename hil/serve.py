@@ -36,7 +36,6 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from hil.boat import TRACKED_VALUES, TRUTH_COLUMNS, SimulatedBoat, forces_from_outputs
 from hil.faults import FaultyTransport
@@ -44,6 +43,7 @@ from hil.scenario import ResolvedScenario
 from hil.transport import PtyTransport
 from onboard.core.geo import LocalFrame
 from onboard.io.clock import AckFollower, SharedClockWriter, ack_path_for
+from onboard.io.mavframes import split_frames
 
 # TRACKED_VALUES, TRUTH_COLUMNS and forces_from_outputs are hil.boat's, re-exported: the truth
 # records' layout is part of what `usv-hil serve` writes.
@@ -68,30 +68,6 @@ class ServeResult:
     late_steps: int  # plant steps that ended more than one step period after their deadline
     stopped_early: bool  # `stop` was set before the scenario's duration
     boats: dict[str, dict[str, Any]]  # per boat counters, as in serve.json
-
-
-# --------------------------------------------------------------------------- helpers
-
-
-def _split_frames(data: bytes) -> list[bytes]:
-    """The emulator's own output split into MAVLink frames (so backlog drops are whole frames).
-
-    Only our own well-formed frames come through here; anything unexpected stays one chunk.
-    """
-    frames: list[bytes] = []
-    i, n = 0, len(data)
-    while i < n:
-        start = data[i]
-        if start == 0xFD and i + 3 <= n:
-            signed = data[i + 2] & mavlink2.MAVLINK_IFLAG_SIGNED
-            total = 12 + data[i + 1] + (13 if signed else 0)
-        elif start == 0xFE and i + 2 <= n:
-            total = 8 + data[i + 1]
-        else:
-            total = n - i
-        frames.append(data[i : i + total])
-        i += total
-    return frames
 
 
 # --------------------------------------------------------------------------- one boat's I/O
@@ -141,7 +117,8 @@ class _BoatPort:
             self.statustext.write(f"{t_s:.3f}\t{severity}\t{src}\t{clean}\n")
 
     def transmit(self, t_s: float) -> None:
-        for frame in _split_frames(self.sim.transmit(t_s)):
+        # Frame by frame, so that a backlogged pty drops whole frames.
+        for frame in split_frames(self.sim.transmit(t_s)):
             if not self.link.write(frame):
                 self._count("tx_dropped_frames")
         if not self.link.cut:
