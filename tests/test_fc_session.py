@@ -22,7 +22,8 @@ from hil.fc_emulator import (
     FlightControllerEmulator,
     SensorSnapshot,
 )
-from onboard.io import fc_messages, link_config
+from onboard.core import telemetry
+from onboard.io import link_config
 from onboard.io.fc_messages import Attitude, GlobalPosition, GpsRaw, Heartbeat, StatusText
 from onboard.io.fc_session import FcSession, FcTimeMap, fc_rebooted
 from onboard.io.link_config import LinkConfig
@@ -439,5 +440,5 @@ def test_the_plain_mavlink_numbers_are_the_dialects() -> None:
         assert msg_id == getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"), name
     assert link_config.MAV_COMP_ID_AUTOPILOT1 == mavlink2.MAV_COMP_ID_AUTOPILOT1
     assert link_config.MAV_COMP_ID_ONBOARD_COMPUTER == mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER
-    assert fc_messages.MAV_MODE_FLAG_SAFETY_ARMED == mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-    assert (link_config.ROVER_MODE_MANUAL, link_config.ROVER_MODE_HOLD) == (MODE_MANUAL, MODE_HOLD)
+    assert telemetry.MAV_MODE_FLAG_SAFETY_ARMED == mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    assert (telemetry.ROVER_MODE_MANUAL, telemetry.ROVER_MODE_HOLD) == (MODE_MANUAL, MODE_HOLD)

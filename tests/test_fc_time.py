@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from onboard.app.config import load_ship
-from onboard.app.loop import FcTimeMap, Onboard
+from onboard.app.loop import Onboard
+from onboard.io.fc_session import FcTimeMap
 from onboard.io.mavlink_link import Attitude, FlightControllerLink
 
 ROOT = Path(__file__).resolve().parents[1]

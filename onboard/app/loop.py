@@ -22,7 +22,6 @@ import os
 import signal
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
@@ -33,10 +32,12 @@ from onboard.core.estimator import StateEstimator
 from onboard.core.path import build_path
 from onboard.core.peer_table import PeerTable
 from onboard.core.supervisor import Supervisor
+from onboard.core.telemetry import Attitude, GlobalPosition
 from onboard.core.tick import RECORD_COLUMNS, OnboardCore, TickInput, TickResult
 from onboard.io.clock import Clock
+from onboard.io.fc_session import FcTimeMap
 from onboard.io.fleet_agent import FleetAgent
-from onboard.io.mavlink_link import Attitude, FlightControllerLink, GlobalPosition
+from onboard.io.mavlink_link import FlightControllerLink
 from onboard.io.peers import FleetLink, new_boot_epoch
 from onboard.io.records import CsvRecord, new_run_dir, prune_runs
 from onboard.io.sdnotify import SdNotify, ServiceNotifier
@@ -45,44 +46,6 @@ log = logging.getLogger("usv.onboard")
 
 # How often a long run re-applies the records size cap (loop time).
 _PRUNE_INTERVAL_S = 600.0
-
-
-class FcTimeMap:
-    """The flight controller's time_boot_ms on the loop clock.
-
-    offset = loop time - boot time, taken as the smallest value seen over the last
-    `WINDOW_S` of loop time (a message is never received before it was sent; transport delay
-    only adds), and restarted when the flight controller reboots (boot time goes back). The
-    window lets clock drift through, and forgets a receive time that was stamped too early:
-    with an all-time minimum one such stamp (a process stalled between reading its clock and
-    reading the link) shifted every later message by the stall, and past the estimator's
-    max_sample_age_s for good.
-    """
-
-    WINDOW_S = 5.0
-    _BLOCK_S = 1.0  # the window is kept as the minimum of each block of this length
-
-    def __init__(self) -> None:
-        self._blocks: deque[tuple[int, float]] = deque()  # (block index, minimum offset)
-        self._last_boot_ms = 0
-
-    def to_loop(self, time_boot_ms: int, rx_s: float) -> float:
-        """Loop time at which the FC sent a message stamped time_boot_ms and read at rx_s."""
-        boot_s = time_boot_ms / 1000.0
-        candidate = rx_s - boot_s
-        if time_boot_ms + 1000 < self._last_boot_ms:
-            self._blocks.clear()  # rebooted: the old offset means nothing
-        self._last_boot_ms = time_boot_ms
-        block = math.floor(rx_s / self._BLOCK_S)
-        if self._blocks and self._blocks[-1][0] == block:
-            self._blocks[-1] = (block, min(self._blocks[-1][1], candidate))
-        else:
-            self._blocks.append((block, candidate))
-        oldest = block - math.ceil(self.WINDOW_S / self._BLOCK_S)
-        while self._blocks[0][0] < oldest:
-            self._blocks.popleft()
-        offset = min(b[1] for b in self._blocks)
-        return min(boot_s + offset, rx_s)
 
 
 _LOG_LEVEL = {0: logging.CRITICAL, 1: logging.CRITICAL, 2: logging.CRITICAL, 3: logging.ERROR,

@@ -1,26 +1,116 @@
-"""What the flight controller tells the tick: typed telemetry, no pymavlink objects.
+"""What the flight controller tells the tick: typed telemetry, frozen, in SI units.
 
-Temporarily re-exported from the MAVLink adapter while it is split.
+The MAVLink adapter (`onboard.io.fc_messages.decode`) makes these from pymavlink messages and
+drops any that fail a plausibility rule; the core consumes them and never sees pymavlink.
 """
 
 from __future__ import annotations
 
-from onboard.io.mavlink_link import (
-    ROVER_MODE_HOLD,
-    ROVER_MODE_MANUAL,
-    Attitude,
-    GlobalPosition,
-    GpsRaw,
-    StatusText,
-    Telemetry,
-)
+from dataclasses import dataclass
 
-__all__ = [
-    "ROVER_MODE_HOLD",
-    "ROVER_MODE_MANUAL",
-    "Attitude",
-    "GlobalPosition",
-    "GpsRaw",
-    "StatusText",
-    "Telemetry",
-]
+MAV_MODE_FLAG_SAFETY_ARMED = 128  # MAV_MODE_FLAG (MAVLink common.xml)
+# Rover's mode numbers (Rover/mode.h): MANUAL passes our overrides to the thrusters.
+ROVER_MODE_MANUAL = 0
+ROVER_MODE_HOLD = 4
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    """The flight controller's HEARTBEAT; custom_mode is Rover's mode number (Rover/mode.h)."""
+
+    t_rx_s: float
+    sysid: int
+    compid: int
+    type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+@dataclass(frozen=True)
+class GlobalPosition:
+    t_rx_s: float
+    time_boot_ms: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vn_mps: float
+    ve_mps: float
+    vd_mps: float
+    hdg_rad: float | None  # [0, 2 pi), clockwise from north; None if the FC does not know
+
+
+@dataclass(frozen=True)
+class Attitude:
+    t_rx_s: float
+    time_boot_ms: int
+    roll: float  # rad
+    pitch: float  # rad
+    yaw_rad: float  # -pi..pi, clockwise from north
+    yawspeed_rad_s: float
+
+
+@dataclass(frozen=True)
+class GpsRaw:
+    t_rx_s: float
+    time_usec: int
+    fix_type: int  # GPS_FIX_TYPE; position is meaningless below 2 (2D fix)
+    satellites_visible: int  # 255 if unknown
+    hdop: float | None  # GPS_RAW_INT.eph is HDOP * 100 (unitless), not metres
+    h_acc_m: float | None  # horizontal position uncertainty, None when not reported (0)
+    vel_mps: float | None
+    cog_rad: float | None  # [0, 2 pi)
+    lat_deg: float
+    lon_deg: float
+
+
+@dataclass(frozen=True)
+class ServoOutput:
+    t_rx_s: float
+    servo_us: tuple[int, ...]  # SERVO1..SERVO16
+
+
+@dataclass(frozen=True)
+class SysStatus:
+    t_rx_s: float
+    sensors_present: int
+    sensors_enabled: int
+    sensors_health: int
+    load_frac: float  # main loop load, 0..1
+    battery_voltage_v: float | None
+    battery_current_a: float | None
+    battery_remaining_frac: float | None
+    errors_comm: int
+
+
+@dataclass(frozen=True)
+class CommandAck:
+    t_rx_s: float
+    command: int
+    result: int
+    target_system: int
+    target_component: int
+
+
+@dataclass(frozen=True)
+class StatusText:
+    t_rx_s: float
+    severity: int
+    text: str
+
+
+Telemetry = (
+    Heartbeat
+    | GlobalPosition
+    | Attitude
+    | GpsRaw
+    | ServoOutput
+    | SysStatus
+    | CommandAck
+    | StatusText
+)

@@ -13,7 +13,7 @@ libraries/AR_Motors/AP_MotorsUGV.cpp):
 * ``Mode::get_pilot_input``: with the default ``PILOT_STEER_TYPE=0`` the steering stick is
   *negated while throttle is negative* ("vehicles reverse their rotation direction when backing
   up"). That happens on the RC input side, on the flight controller's integer reading of the
-  PWM, so it is compensated where the PWM is made (``onboard.io.mavlink_link``), not here: the
+  PWM, so it is compensated where the PWM is made (``onboard.io.sticks``), not here: the
   (throttle, steering) of this module are what the mixer sees.
 * ``AP_MotorsUGV::output_skid_steering``: left = throttle + steering, right = throttle -
   steering. When ``|throttle| + |steering| > 1`` it does not clip each side: it scales the pair

@@ -1,4 +1,4 @@
-"""Typed flight-controller telemetry: MAVLink messages as frozen, SI-unit, validated values.
+"""Decoding flight-controller telemetry into the typed values of `onboard.core.telemetry`.
 
 :func:`decode` is pure: a pymavlink message object in, a typed message (or None) out. Each
 plausibility rule is stated where it is applied; a message that fails one is dropped, not
@@ -12,11 +12,35 @@ numbers written out here against the dialect.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
+from onboard.core.telemetry import (
+    Attitude,
+    CommandAck,
+    GlobalPosition,
+    GpsRaw,
+    Heartbeat,
+    ServoOutput,
+    StatusText,
+    SysStatus,
+    Telemetry,
+)
+
+__all__ = [
+    "DECODED_TYPES",
+    "Attitude",
+    "CommandAck",
+    "GlobalPosition",
+    "GpsRaw",
+    "Heartbeat",
+    "ServoOutput",
+    "StatusText",
+    "SysStatus",
+    "Telemetry",
+    "decode",
+]
+
 UINT16_MAX = 65535
-MAV_MODE_FLAG_SAFETY_ARMED = 128  # MAV_MODE_FLAG (MAVLink common.xml)
 
 # ---- plausibility limits (each rule documented where it is applied) ------------------------
 MAX_SPEED_MPS = 100.0  # no surface vessel of ours; int16 cm/s would allow 327 m/s of garbage
@@ -24,110 +48,6 @@ MAX_RATE_RAD_S = 35.0  # 2000 deg/s, the largest gyro range on Pixhawk-class boa
 MAX_ANGLE_RAD = math.pi + 1e-3  # ATTITUDE angles are -pi..pi; a little slack for float32
 MAX_ALT_M = 10_000.0  # |altitude| beyond this is not a boat
 
-
-# ---- typed telemetry ------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Heartbeat:
-    """The flight controller's HEARTBEAT; custom_mode is Rover's mode number (Rover/mode.h)."""
-
-    t_rx_s: float
-    sysid: int
-    compid: int
-    type: int
-    autopilot: int
-    base_mode: int
-    custom_mode: int
-    system_status: int
-
-    @property
-    def armed(self) -> bool:
-        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
-
-
-@dataclass(frozen=True)
-class GlobalPosition:
-    t_rx_s: float
-    time_boot_ms: int
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    vn_mps: float
-    ve_mps: float
-    vd_mps: float
-    hdg_rad: float | None  # [0, 2 pi), clockwise from north; None if the FC does not know
-
-
-@dataclass(frozen=True)
-class Attitude:
-    t_rx_s: float
-    time_boot_ms: int
-    roll: float  # rad
-    pitch: float  # rad
-    yaw_rad: float  # -pi..pi, clockwise from north
-    yawspeed_rad_s: float
-
-
-@dataclass(frozen=True)
-class GpsRaw:
-    t_rx_s: float
-    time_usec: int
-    fix_type: int  # GPS_FIX_TYPE; position is meaningless below 2 (2D fix)
-    satellites_visible: int  # 255 if unknown
-    hdop: float | None  # GPS_RAW_INT.eph is HDOP * 100 (unitless), not metres
-    h_acc_m: float | None  # horizontal position uncertainty, None when not reported (0)
-    vel_mps: float | None
-    cog_rad: float | None  # [0, 2 pi)
-    lat_deg: float
-    lon_deg: float
-
-
-@dataclass(frozen=True)
-class ServoOutput:
-    t_rx_s: float
-    servo_us: tuple[int, ...]  # SERVO1..SERVO16
-
-
-@dataclass(frozen=True)
-class SysStatus:
-    t_rx_s: float
-    sensors_present: int
-    sensors_enabled: int
-    sensors_health: int
-    load_frac: float  # main loop load, 0..1
-    battery_voltage_v: float | None
-    battery_current_a: float | None
-    battery_remaining_frac: float | None
-    errors_comm: int
-
-
-@dataclass(frozen=True)
-class CommandAck:
-    t_rx_s: float
-    command: int
-    result: int
-    target_system: int
-    target_component: int
-
-
-@dataclass(frozen=True)
-class StatusText:
-    t_rx_s: float
-    severity: int
-    text: str
-
-
-Telemetry = (
-    Heartbeat
-    | GlobalPosition
-    | Attitude
-    | GpsRaw
-    | ServoOutput
-    | SysStatus
-    | CommandAck
-    | StatusText
-)
 
 DECODED_TYPES = frozenset(
     {

@@ -20,9 +20,6 @@ from onboard.core.thrusters import PwmChannel
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 
-# Rover mode numbers (Rover/mode.h).
-ROVER_MODE_MANUAL = 0
-ROVER_MODE_HOLD = 4
 
 STANDARD_BAUDS = (
     9600,

@@ -21,6 +21,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from onboard.core.telemetry import ROVER_MODE_HOLD, ROVER_MODE_MANUAL
 from onboard.io.fc_messages import (
     DECODED_TYPES,
     Attitude,
@@ -38,8 +39,6 @@ from onboard.io.fc_session import FcSession, FcTimeMap, named_float_name
 from onboard.io.fc_transport import FcTransport
 from onboard.io.link_config import (
     MAX_TELEMETRY_RATE_HZ,
-    ROVER_MODE_HOLD,
-    ROVER_MODE_MANUAL,
     STANDARD_BAUDS,
     TELEMETRY_MESSAGE_IDS,
     LinkConfig,
