@@ -535,7 +535,7 @@ def render(collected: Collected, command: str, commit: str) -> str:
         "- `python -m hil.report collect DIR ...` rewrites it from runs already made (any "
         "`metrics.json` from `usv-hil sim` or `usv-hil rig`, any benchmark `--json` file).",
         "",
-        "Columns are defined in docs/testing.md (scoring) and docs/benchmarks.md. Figures come "
+        "Columns are defined in docs/rig.md (metrics.json) and docs/benchmarks.md. Figures come "
         "from the plant's truth at the controller's pivot point; `-` means not defined for the "
         "run (a run that never settles has no settle time). A verdict compares each boat's "
         "figures with the thresholds in its row.",
