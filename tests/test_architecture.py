@@ -96,11 +96,13 @@ def _run_blocked(code: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.process
 def test_the_block_bites() -> None:
     r = _run_blocked("import pymavlink")
     assert r.returncode != 0 and "blocked" in r.stderr
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("ship", ["ship1.yaml", "single-boat.yaml"])
 def test_check_runs_without_pymavlink_serial_or_zenoh(ship: str) -> None:
     r = _run_blocked(

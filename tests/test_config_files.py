@@ -119,6 +119,7 @@ def test_missing_file_and_syntax_error(tmp_path: Path) -> None:
     assert "line" in err.reason
 
 
+@pytest.mark.process
 def test_cli_reports_config_error_in_one_line(tmp_path: Path) -> None:
     path = _scenario(tmp_path, path={"waypoints": [[0, 0]]})
     proc = subprocess.run(

@@ -394,6 +394,7 @@ def _run_python(code: str) -> None:
     subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=ROOT, check=True, timeout=60)
 
 
+@pytest.mark.process
 def test_the_session_imports_nothing_that_does_io() -> None:
     _run_python(
         """
@@ -405,6 +406,7 @@ def test_the_session_imports_nothing_that_does_io() -> None:
     )
 
 
+@pytest.mark.process
 def test_config_messages_and_sticks_load_where_pymavlink_does_not() -> None:
     _run_python(
         """

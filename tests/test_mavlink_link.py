@@ -45,6 +45,8 @@ from onboard.io.mavlink_link import (
     statustext_chunks,
 )
 
+pytestmark = pytest.mark.process
+
 SENSORS = SensorSnapshot(
     lat_deg=59.9123456,
     lon_deg=10.7654321,

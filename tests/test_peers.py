@@ -26,6 +26,8 @@ from onboard.io.peers import (
     scaled_timing,
 )
 
+pytestmark = pytest.mark.process
+
 ROOT = Path(__file__).resolve().parents[1]
 BOATS = frozenset({"usv1", "usv2", "usv3", "usv4"})
 

@@ -244,6 +244,7 @@ WRITER = textwrap.dedent(
 )
 
 
+@pytest.mark.process
 def test_sigkill_loses_at_most_the_last_flush_interval(tmp_path: Path) -> None:
     path = tmp_path / "state.csv"
     flush_s = 0.2

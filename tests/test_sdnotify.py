@@ -18,6 +18,8 @@ import pytest
 
 from onboard.io.sdnotify import SdNotify, ServiceNotifier
 
+pytestmark = pytest.mark.process
+
 REPO = Path(__file__).resolve().parents[1]
 
 

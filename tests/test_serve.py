@@ -37,6 +37,8 @@ from onboard.core.schema import ConfigError, build, deep_merge
 from onboard.core.thrusters import ThrusterConfig, normalised_to_forces
 from onboard.io.clock import AckFollower, SharedClock, ack_path_for
 
+pytestmark = pytest.mark.process
+
 ROOT = Path(__file__).resolve().parents[1]
 BASE_SCENARIO = ROOT / "config" / "scenarios" / "paper-straight.yaml"
 SPEED = 5.0

@@ -33,6 +33,8 @@ from onboard.core.schema import deep_merge
 from onboard.io.clock import SharedClock, SharedClockWriter
 from onboard.io.records import read_rows
 
+pytestmark = pytest.mark.process
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "config" / "scenarios" / "hil-straight.yaml"
 SPEED = 2.0

@@ -13,6 +13,8 @@ import yaml
 from onboard.app.config import load_ship
 from onboard.core.schema import ConfigError
 
+pytestmark = pytest.mark.process
+
 ROOT = Path(__file__).resolve().parents[1]
 SHIP1 = ROOT / "config" / "single-boat.yaml"
 
