@@ -117,3 +117,29 @@ def test_u_d_must_exceed_the_coordination_bound(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as info:
         load_ship(path)
     assert info.value.key == "mission" and "coordination bound" in info.value.reason
+
+
+def _slots_2_m_apart(fleet: dict[str, Any]) -> None:
+    fleet["formation"]["slots"]["usv4"] = {"along_m": 0, "lateral_m": -2.0}
+
+
+def test_slots_closer_than_the_safe_distance_are_refused_in_one_line(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_ship(_write(tmp_path, fleet_mutate=_slots_2_m_apart))
+    text = str(err.value)
+    assert "\n" not in text and "formation.slots" in text
+    # paper-model hulls are 1.255 m long; the default is 2.5 hull lengths.
+    assert "slots usv3 and usv4 are 2.00 m apart" in text and "3.14 m" in text
+
+
+def test_slot_check_follows_the_configured_separation(tmp_path: Path) -> None:
+    def metres(fleet: dict[str, Any]) -> None:
+        _slots_2_m_apart(fleet)
+        fleet["separation"] = {"safe_distance_m": 1.5}
+
+    def off(fleet: dict[str, Any]) -> None:
+        _slots_2_m_apart(fleet)
+        fleet["separation"] = {"enabled": False}
+
+    assert load_ship(_write(tmp_path, fleet_mutate=metres)).fleet is not None
+    assert load_ship(_write(tmp_path, fleet_mutate=off)).fleet is not None

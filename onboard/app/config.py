@@ -25,6 +25,7 @@ from onboard.core.geo import GeoDatum, LocalFrame
 from onboard.core.path import Path as Track
 from onboard.core.path import PathSpec, build_path, slot_path
 from onboard.core.schema import ConfigError, build, integer, num
+from onboard.core.separation import SeparationConfig, slots_too_close
 from onboard.core.supervisor import FailsafeConfig
 from onboard.core.thrusters import ThrusterConfig, achievable_limits
 from onboard.core.tick import TickSetup
@@ -139,6 +140,8 @@ class FleetConfig:
     mission: MissionConfig
     formation: FormationSpec
     fence: FenceConfig = field(default_factory=FenceConfig)  # every boat's, unless its own
+    # Inter-vessel collision avoidance (docs/separation.md): on unless `enabled: false`.
+    separation: SeparationConfig = field(default_factory=SeparationConfig)
 
     def __post_init__(self) -> None:
         _check_name("fleet_id", self.fleet_id)
@@ -292,7 +295,7 @@ def load_ship(path: str | Path) -> ResolvedShip:
         )
     fleet = None
     if fleet_cfg is not None and cfg.fleet is not None:
-        fleet = _resolve_fleet(fleet_cfg, cfg, path_source, spec)
+        fleet = _resolve_fleet(fleet_cfg, cfg, path_source, spec, vessel.length_m)
     records_dir = (file.parent / cfg.records.dir).resolve()
     autopilot = with_thruster_limits(cfg.autopilot, cfg.thrusters)
     fence, fence_source = cfg.fence, source
@@ -328,7 +331,7 @@ def _resolve_fence(
 
 
 def _resolve_fleet(
-    fleet_cfg: FleetConfig, cfg: ShipConfig, fleet_source: str, spec: PathSpec
+    fleet_cfg: FleetConfig, cfg: ShipConfig, fleet_source: str, spec: PathSpec, length_m: float
 ) -> ResolvedFleet:
     formation = fleet_cfg.formation
     if cfg.boat_id not in formation.slots:
@@ -340,6 +343,13 @@ def _resolve_fleet(
     problems = check_offsets_feasible(build_path(spec), slots)
     if problems:
         raise ConfigError(fleet_source, "formation.slots", "; ".join(problems))
+    sep = fleet_cfg.separation
+    if sep.enabled:
+        # Slots closer than the safe distance would have the boats avoid their own formation.
+        offsets = {b: (slot.along_m, slot.lateral_m) for b, slot in slots.items()}
+        too_close = slots_too_close(offsets, sep.pair_safe_distance_m(length_m, length_m))
+        if too_close is not None:
+            raise ConfigError(fleet_source, "formation.slots", too_close)
     assert cfg.fleet is not None
     return ResolvedFleet(
         Path(fleet_source),
@@ -372,5 +382,10 @@ def tick_setup(ship: ResolvedShip) -> TickSetup:
         fence=ship.fence,
         fence_area=ship.fence_area,
         publish_rate_hz=fleet.zenoh.publish_rate_hz if fleet is not None else 10.0,
+        separation=(
+            fleet.config.separation
+            if fleet is not None and fleet.config.separation.enabled
+            else None
+        ),
         record=cfg.records.csv,
     )

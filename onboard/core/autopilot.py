@@ -20,6 +20,7 @@ from onboard.core.estimate import NavState
 from onboard.core.fence import FenceCommand
 from onboard.core.guidance import GuidanceConfig, guide
 from onboard.core.path import Path
+from onboard.core.separation import SeparationCommand
 from onboard.core.vessel import VesselModel
 
 # A tick interval longer than this is a gap (a stalled loop or a restart), not an integration step.
@@ -53,6 +54,7 @@ class TickOutput:
     u_cmd_mps: float
     u_ref_mps: float
     r_max_rad_s: float
+    psi_d_path_rad: float = math.nan  # what path following (or the fence) wants, unoffset
 
 
 class Autopilot:
@@ -155,10 +157,13 @@ class Autopilot:
         t_s: float,
         u_mission_mps: float,
         fence: FenceCommand | None = None,
+        separation: SeparationCommand | None = None,
     ) -> TickOutput:
         """One control tick. `fence`, when given, has priority over the path (and the formation):
         its heading and speed replace guidance's, the drift estimate is frozen (the boat is not
-        on its path), and a neutral fence command stops the thrusters."""
+        on its path), and a neutral fence command stops the thrusters. `separation`, when given,
+        offsets the desired heading and caps the speed (docs/separation.md §13); under a fence
+        command only its speed cap applies (the fence keeps priority)."""
         if not self._started:
             self.reset(nav)
         dt = t_s - self._t_last_s if not self._first_tick else 0.0
@@ -183,6 +188,17 @@ class Autopilot:
         if fence is not None:
             psi_d, psi_d_dot, beta_hat_dot = fence.psi_d_rad, 0.0, 0.0
             u_mission_mps = fence.u_mps
+        psi_d_path = psi_d
+        if separation is not None:
+            if fence is None:
+                psi_d, psi_d_dot, u_mission_mps = separation.apply(
+                    psi_d, psi_d_dot, u_mission_mps
+                )
+                if separation.heading_offset_rad != 0.0:
+                    # Off the path on purpose: the cross-track error is ours, not the current's.
+                    beta_hat_dot = 0.0
+            elif separation.speed_cap_mps is not None:
+                u_mission_mps = min(u_mission_mps, separation.speed_cap_mps)
 
         # Heading reference (METHOD 7 step 4).
         ref_cfg = ccfg.reference_model
@@ -250,4 +266,5 @@ class Autopilot:
             u_cmd_mps=u_cmd,
             u_ref_mps=self.u_ref,
             r_max_rad_s=r_limit,
+            psi_d_path_rad=psi_d_path,
         )

@@ -33,6 +33,7 @@ from onboard.core.estimator import (
 from onboard.core.fence import (
     LAYER_RANK,
     AllowedArea,
+    FenceCommand,
     FenceConfig,
     FenceGuard,
     FenceInput,
@@ -43,6 +44,15 @@ from onboard.core.geo import LocalFrame
 from onboard.core.path import Path
 from onboard.core.peer_codec import PeerSample, StatusFlags
 from onboard.core.peer_table import PeerInbox
+from onboard.core.separation import (
+    FenceLimit,
+    Neighbour,
+    SeparationConfig,
+    SeparationInput,
+    SeparationLayer,
+    SeparationOutput,
+    neighbour_from_sample,
+)
 from onboard.core.supervisor import FailsafeConfig, Health, Mode, Supervisor, Transition
 from onboard.core.telemetry import (
     ROVER_MODE_HOLD,
@@ -86,8 +96,10 @@ RECORD_COLUMNS = (
     "psi_d_rad", "psi_r_rad", "beta_hat", "lookahead_m", "u_ref_mps", "surge_force_n",
     "yaw_moment_nm", "throttle", "steering", "fix_age_s", "overruns",
     "s_m", "u_c_mps", "coordination_error_m", "neighbours_live", "fleet_split",
-    "fence_layer", "fence_margin_m",
+    "fence_layer", "fence_margin_m", "avoid_state", "avoid_boat", "cpa_m", "tcpa_s",
 )  # fmt: skip
+# NAMED_VALUE_FLOAT "avoid": 0 clear, 1 avoiding, 2 blind (the rig's avoid_time_s comes from it).
+AVOID_STATE_CODE = {"clear": 0.0, "avoiding": 1.0, "blind": 2.0}
 
 
 @dataclass(frozen=True)
@@ -111,6 +123,7 @@ class TickSetup:
     fence_area: AllowedArea | None = None
     publish_rate_hz: float = 10.0  # fleet samples, when in a fleet
     record: bool = True
+    separation: SeparationConfig | None = None  # None: no collision avoidance (no fleet)
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,6 +160,10 @@ class TickResult:
     fleet_sample: PeerSample | None
     record: tuple[object, ...] | None  # one row of RECORD_COLUMNS
     log: tuple[LogLine, ...]
+
+
+def _nan_none(value: float | None) -> float:
+    return math.nan if value is None else value
 
 
 class Schedule:
@@ -215,6 +232,13 @@ class OnboardCore:
         self.formation: CoordinatorOutput | None = None
         self.last_control: ControlOutput | None = None
         self._logged_rejections: dict[str, int] = {}
+        self.separation = (
+            SeparationLayer(setup.separation, setup.boat_id, setup.vessel.length_m)
+            if setup.separation is not None and coordinator is not None
+            else None
+        )
+        self.separation_out: SeparationOutput | None = None
+        self._neighbour_of: dict[str, tuple[PeerSample, Neighbour]] = {}
         self._applied = (0.0, 0.0)  # thrust actually commanded, for the estimator's prediction
         self._last_rx_s: float | None = None  # any valid message from the flight controller
         self._last_msg_s = -math.inf  # loop time of the newest timed FC message fed so far
@@ -252,6 +276,7 @@ class OnboardCore:
         control: ControlOutput | None = None
         throttle = steering = 0.0
         self.formation = None
+        self.separation_out = None
         if self.coordinator is not None and inp.peers is not None:
             self.coordinator.table.ingest(inp.peers, t_fleet_s)
         if nav is not None and self.supervisor.engaged:
@@ -261,7 +286,14 @@ class OnboardCore:
                 u_mission = self.formation.formation.u_own_mps
                 self._announce_fleet(now_s, out)
             fence_cmd = self.fence_state.command if self.fence_state is not None else None
-            control = self.autopilot.tick(nav, now_s, u_mission, fence_cmd)
+            sep_cmd = None
+            if self.separation is not None:
+                self.separation_out = sep = self._separate(t_fleet_s, nav, u_mission, fence_cmd)
+                for text in sep.events:
+                    warning = text.startswith(("avoid: ", "blind: ")) and "clear" not in text
+                    out.say(SEVERITY_WARNING if warning else SEVERITY_NOTICE, text)
+                sep_cmd = sep.command
+            control = self.autopilot.tick(nav, now_s, u_mission, fence_cmd, sep_cmd)
             if control.path_complete:
                 done = self.supervisor.complete(now_s)
                 if done is not None:
@@ -452,6 +484,46 @@ class OnboardCore:
         ):
             out.say(SEVERITY_EMERGENCY, f"FENCE GIVE-UP {-state.margin_m:.0f} m OUT: NEUTRAL")
 
+    def _separate(
+        self, t_fleet_s: float, nav: NavState, u_d_mps: float, fence_cmd: FenceCommand | None
+    ) -> SeparationOutput:
+        """The separation layer's command from every fleet boat's newest state (not only the
+        graph neighbours'), each sample converted to the local frame once."""
+        assert self.separation is not None and self.coordinator is not None
+        table = self.coordinator.table
+        fresh: list[Neighbour] = []
+        for boat in table.fleet_boats:
+            sample = table.newest(boat)
+            if boat == table.self_id or sample is None:
+                continue
+            known = self._neighbour_of.get(boat)
+            if known is not None and known[0] is sample:
+                continue
+            if StatusFlags(sample.flags) & StatusFlags.FAILSAFE and sample.lat_deg == 0.0:
+                continue  # a boat with no estimate says so with a position nobody may use
+            n = neighbour_from_sample(sample, self.setup.frame)
+            self._neighbour_of[boat] = (sample, n)
+            fresh.append(n)
+        last = self.last_control
+        psi_d = last.psi_d_path_rad if last is not None else self.autopilot.path_tangent_rad()
+        area = self.setup.fence_area
+        inp = SeparationInput(
+            nav=nav,
+            psi_d_rad=psi_d if math.isfinite(psi_d) else nav.psi_rad,
+            u_d_mps=fence_cmd.u_mps if fence_cmd is not None else u_d_mps,
+            neighbours=fresh,
+            path_course_rad=self.autopilot.path_tangent_rad(),
+            r_max_rad_s=self.autopilot.budget.r_max(nav.u_mps),
+            accel_limit_mps2=self.setup.autopilot.control.accel_limit_mps2,
+            fence=(
+                FenceLimit(area.signed_distance, self.setup.fence.margin_m)
+                if area is not None
+                else None
+            ),
+            fence_commanding=fence_cmd is not None,
+        )
+        return self.separation.update(t_fleet_s, inp)
+
     def _status_flags(self) -> StatusFlags:
         mode = self.supervisor.mode
         flags = StatusFlags(0)
@@ -513,6 +585,11 @@ class OnboardCore:
                 out.named_values.append(("peer_rej", float(sum(co.rejections().values()))))
                 out.named_values.append(("fallbacks", float(co.fallbacks)))
                 out.named_values.append(("nbrs", float(len(co.live))))
+            sep = self.separation_out
+            if sep is not None:
+                cpa = sep.min_cpa_m if math.isfinite(sep.min_cpa_m) else -1.0  # -1: no boat
+                out.named_values.append(("cpa", cpa))
+                out.named_values.append(("avoid", AVOID_STATE_CODE[sep.state]))
 
     def _record_row(
         self,
@@ -543,10 +620,17 @@ class OnboardCore:
         )  # fmt: skip
         fs = self.fence_state
         fence = (fs.layer, f"{fs.margin_m:.2f}") if fs is not None else ("none", "nan")
+        sep = self.separation_out
+        avoid = (
+            (sep.state, sep.avoiding or "", f"{_nan_none(sep.cpa_m):.2f}",
+             f"{_nan_none(sep.tcpa_s):.2f}")
+            if sep is not None else ("none", "", "nan", "nan")
+        )  # fmt: skip
         return (
             f"{inp.now_s:.3f}", f"{inp.t_fleet_s:.3f}", self.supervisor.mode.value,
             *(f"{v:.6g}" for v in n), *(f"{v:.6g}" for v in o),
             f"{throttle:.4f}", f"{steering:.4f}", f"{fix_age:.3f}", self.overruns, *f, *fence,
+            *avoid,
         )  # fmt: skip
 
     # ---- queries -----------------------------------------------------------------------------
@@ -569,6 +653,9 @@ class OnboardCore:
             rejected = sum(co.rejections().values())
             if rejected:
                 parts.append(f"peer samples rejected {rejected}")
+        sep = self.separation_out
+        if sep is not None and sep.state != "clear":
+            parts.append(f"{sep.state} {sep.avoiding or ''}".rstrip())
         fs = self.fence_state
         if self.fence is None:
             parts.append("fence none")
