@@ -237,7 +237,10 @@ NOTES: dict[tuple[str, str], str] = {
 
 
 def git_stamp(repo: Path = ROOT) -> str:
-    """`abc1234`, `abc1234 dirty` (tracked files differ from HEAD), or `unknown`."""
+    """`abc1234`, `abc1234 dirty` (tracked files differ from HEAD), or `unknown`.
+
+    The results document itself does not count: it is this command's output, not an input.
+    """
     try:
         head = subprocess.run(
             ["git", "-C", str(repo), "rev-parse", "--short", "HEAD"],
@@ -246,7 +249,17 @@ def git_stamp(repo: Path = ROOT) -> str:
             check=True,
         ).stdout.strip()
         status = subprocess.run(
-            ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+            [
+                "git",
+                "-C",
+                str(repo),
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ".",
+                ":(exclude)docs/results.md",
+            ],
             capture_output=True,
             text=True,
             check=True,
