@@ -301,6 +301,7 @@ def test_a_path_leaving_the_fence_is_refused_or_warned(tmp_path: Path) -> None:
         load_ship(_ship_with_fence(tmp_path, bow))
 
 
+@pytest.mark.slow
 def test_fence_current_in_process_stops_short_and_keeps_station() -> None:
     """The path runs out through the corner with the current behind it: never outside."""
     from hil.scenario import resolve
@@ -319,6 +320,7 @@ def test_fence_current_in_process_stops_short_and_keeps_station() -> None:
     assert boat["peak_thrust_n"] <= 20.0 + 1e-9 and boat["peak_torque_nm"] <= 20.0 + 1e-9
 
 
+@pytest.mark.slow
 def test_paper_field_in_process_forms_up_inside_the_fence() -> None:
     """The Froude-scaled field trial (METHOD 6.1, 9 (d)) with the scaled recommended gains, in
     process (true state): the issue's rig thresholds hold with room, and the fence is never

@@ -10,6 +10,8 @@ import pytest
 from hil.scenario import resolve
 from hil.sim import metrics_for, run
 
+pytestmark = pytest.mark.slow  # in-process scenario runs
+
 SCENARIO = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "paper-formation.yaml"
 
 

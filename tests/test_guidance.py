@@ -471,6 +471,7 @@ def nav_sequences(draw: st.DrawFn) -> list[NavState]:
     ref_model=st.booleans(),
     u_mission=st.floats(0.5, 3.0),
 )
+@pytest.mark.slow
 def test_autopilot_keeps_beta_hat_bounded_and_outputs_finite(
     navs: list[NavState],
     gamma: float,

@@ -18,6 +18,8 @@ from hil.scenario import ResolvedScenario, load_scenario, resolve, resolve_mappi
 from hil.sim import RunResult, run, run_file
 from onboard.core.schema import deep_merge
 
+pytestmark = pytest.mark.slow  # in-process scenario runs
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios"
 
