@@ -2,7 +2,7 @@
 # The path, u_d, slots and graph come from the fleet file; this file says which boat this is,
 # its hull, its flight controller and its radio. Relative paths are relative to this file.
 boat_id: usv5
-vessel: vessels/paper-model.yaml        # the hull model the controller uses (METHOD 2)
+vessel: vessels/paper-model.yaml        # the hull model the controller uses (docs/method.md §2)
 
 fleet:
   file: fleets/paper-formation.yaml
@@ -21,7 +21,7 @@ link:
   command: rc_override                  # or manual_control
   command_rate_hz: 20
 
-# One thruster with a rudder (or a vectored drive); METHOD 5.5's limits for 10 kn.
+# One thruster with a rudder (or a vectored drive); docs/method.md §5.5's limits for 10 kn.
 thrusters:
   kind: separate
   max_forward_thrust_n: 30.0
@@ -34,8 +34,8 @@ autopilot:
     k1: 10
     k2: 25
     k3: 5
-    reference_model: {enabled: true}    # turn-rate limits from the torque budget (METHOD 5.4)
-    thrust_lag: {enabled: true, tau_c_s: 0.175}   # METHOD 5.6
+    reference_model: {enabled: true}    # turn-rate limits from the torque budget (docs/method.md §5.4)
+    thrust_lag: {enabled: true, tau_c_s: 0.175}   # docs/method.md §5.6
 
 failsafe: {link_timeout_s: 1.0, gnss_timeout_s: 3.0}
 loop: {rate_hz: 20}

@@ -1,7 +1,7 @@
 # An example ship file for a boat on its own: `usv-onboard --config single-boat.yaml [--check]`.
 # Relative paths are relative to this file. Units are SI; angles in degrees only where typed.
 boat_id: usv1
-vessel: vessels/paper-model.yaml        # the hull model the controller uses (METHOD 2)
+vessel: vessels/paper-model.yaml        # the hull model the controller uses (docs/method.md §2)
 
 # Origin of the local NED frame (x north, y east) the path and the estimator work in.
 datum: {lat0_deg: 35.7072377, lon0_deg: 120.150320}
@@ -35,8 +35,8 @@ autopilot:
     k1: 10
     k2: 25
     k3: 5
-    reference_model: {enabled: true}    # turn-rate limits from the torque budget (METHOD 5.4)
-    thrust_lag: {enabled: true, tau_c_s: 0.175}   # METHOD 5.6
+    reference_model: {enabled: true}    # turn-rate limits from the torque budget (docs/method.md §5.4)
+    thrust_lag: {enabled: true, tau_c_s: 0.175}   # docs/method.md §5.6
 
 failsafe:
   link_timeout_s: 1.0                   # no telemetry this long: neutral thrust

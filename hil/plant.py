@@ -3,8 +3,8 @@
 Deliberately independent of the controller's model code (onboard.core.vessel): the plant integrates
 M nu_r_dot + C(nu_r) nu_r + D nu_r = B tau at the BODY ORIGIN, with its own parameter set, which may
 differ from what the controller believes (the mismatch scenarios). The current is irrotational and
-enters only the kinematics (METHOD 2.1 [choice, as in the paper]). Optional: first-order thrust
-lag (METHOD 5.6) and a bounded-rate actuator.
+enters only the kinematics (docs/method.md §2.1 [choice, as in the paper]). Optional: first-order
+thrust lag (docs/method.md §5.6) and a bounded-rate actuator.
 
 Plain floats: the simulator steps this at 100 Hz for hundreds of simulated seconds per test.
 """
@@ -19,7 +19,8 @@ from onboard.core.schema import num
 
 @dataclass(frozen=True)
 class PlantParams:
-    """Rigid-body plus added-mass inertia, linear damping and input matrix (METHOD 2.1-2.2)."""
+    """Rigid-body plus added-mass inertia, linear damping and input matrix (docs/method.md
+    §2.1-2.2)."""
 
     m11: float = num(gt=0.0, unit="kg")
     m22: float = num(gt=0.0, unit="kg")
@@ -53,7 +54,7 @@ class CurrentConfig:
 
     psi_c(t) = direction + sum(a sin(omega t + phase)) over `direction_terms` [(a rad, omega rad/s,
     phase rad)], which expresses the paper's scenario (c) psi_c = 1 + 0.2 sin(0.12 t) +
-    cos(0.3 t + pi/4) (METHOD 9).
+    cos(0.3 t + pi/4) (docs/method.md §9).
     """
 
     speed_mps: float = num(default=0.0, min=0.0, max=5.0, unit="m/s")
@@ -120,7 +121,7 @@ class PlantState:
 
 @dataclass
 class Plant:
-    """Integrates eq. (1)-(6) with fixed-step RK4 (METHOD 2.1)."""
+    """Integrates eq. (1)-(6) with fixed-step RK4 (docs/method.md §2.1)."""
 
     params: PlantParams
     current: CurrentConfig = field(default_factory=CurrentConfig)
@@ -133,7 +134,8 @@ class Plant:
     def derivatives(
         self, t_s: float, s: tuple[float, ...], T_u: float, T_r: float
     ) -> tuple[float, ...]:
-        """d/dt of (x, y, psi, u, v, r) for given actual thrust (METHOD 2.1, written out)."""
+        """d/dt of (x, y, psi, u, v, r) for given actual thrust (docs/method.md §2.1, written
+        out)."""
         p = self.params
         _, _, psi, u, v, r = s
         Vx, Vy = self.current.velocity(t_s)

@@ -15,7 +15,7 @@ the given boats:
 
 It never publishes well-formed, plausible spoofed samples: stopping a compromised node from
 speaking for a boat needs mTLS plus an access-control rule binding each boat's keys to its
-certificate (DESIGN.md section 4), which is out of scope for this tool and for the codec.
+certificate (docs/design.md §4), which is out of scope for this tool and for the codec.
 
 Runs for `--duration-s` wall seconds, exits cleanly on SIGTERM/SIGINT (closing the session), and
 prints a one-line JSON summary of what it sent, by kind.

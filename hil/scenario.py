@@ -78,9 +78,11 @@ class ScenarioConfig:
     wind: WindConfig = field(default_factory=WindConfig)
     plant: PlantSpec = field(default_factory=PlantSpec)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
-    # The fleet's slots, graph and speed-law gains (METHOD 6); None: every boat on the path itself.
+    # The fleet's slots, graph and speed-law gains (docs/method.md §6); None: every boat on the path
+    # itself.
     formation: FormationSpec | None = None
-    # The geofence every boat enforces (zones in lat/lon about hil.datum's frame; METHOD-free).
+    # The geofence every boat enforces (zones in lat/lon about hil.datum's frame;
+    # docs/method.md-free).
     fence: FenceConfig = field(default_factory=FenceConfig)
     hil: HilSpec = field(default_factory=HilSpec)  # `usv-hil serve` only; `sim` ignores it
     # Extra ship-file keys for each boat's `usv-onboard` in the rig (estimator, failsafe, loop);

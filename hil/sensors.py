@@ -1,13 +1,14 @@
 """Sensor models for the simulator: GNSS, heading and gyro with noise, latency and dropouts.
 
-What the boat's flight controller would report (DESIGN 2, `hil/` sensor models; METHOD 7.1 default
-sensor noise), generated from the plant's true BODY-ORIGIN state (hil.plant.PlantState) and the
+What the boat's flight controller would report (docs/design.md §2, `hil/` sensor models;
+docs/method.md §7.1 default sensor noise), generated from the plant's true BODY-ORIGIN state
+(hil.plant.PlantState) and the
 true current:
 
 - GNSS (default 5 Hz): antenna position in local NED = body origin + R(psi) [antenna_x, antenna_y],
   plus white noise (0.3 m per axis) plus a first-order Gauss-Markov error (0.2 m stationary std
-  per axis, 60 s correlation time: the slow atmospheric / multipath part that METHOD 7.1 says
-  becomes cross-track error 1:1). Velocity = ground velocity of the antenna,
+  per axis, 60 s correlation time: the slow atmospheric / multipath part that docs/method.md §7.1
+  says becomes cross-track error 1:1). Velocity = ground velocity of the antenna,
   R(psi) [u, v] + V_c + r dR/dpsi [antenna_x, antenna_y], plus white noise (0.05 m/s per axis).
 - Heading (default 10 Hz): psi plus white noise (0.5 deg), wrapped to [-pi, pi).
 - Gyro (default 50 Hz): r plus a constant bias (0.002 rad/s) plus white noise (0.005 rad/s).
@@ -21,9 +22,10 @@ Determinism: every random stream (GNSS white noise, GNSS Gauss-Markov, each sens
 ...) is its own child of one seed, and every stream is drawn whether or not the sample is
 dropped, so a given seed gives the same noise with and without dropouts or latency.
 
-The simulator side is independent of the controller's code (DESIGN 2): this module imports
-neither onboard.core.estimator nor onboard.core.vessel. Its sample types mirror the estimator's inputs
-field for field (``GnssFix(**dataclasses.asdict(m))``); a bench rig would encode them as MAVLink.
+The simulator side is independent of the controller's code (docs/design.md §2): this module imports
+neither onboard.core.estimator nor onboard.core.vessel. Its sample types mirror the estimator's
+inputs field for field (``GnssFix(**dataclasses.asdict(m))``); a bench rig would encode them as
+MAVLink.
 """
 
 from __future__ import annotations
@@ -320,7 +322,7 @@ class SensorSuite:
         ax, ay = g.antenna_x_m, g.antenna_y_m
         r = st.r_rad_s
         # Antenna position p + R(psi) a and its ground velocity R(psi) nu_r + V_c + r R'(psi) a
-        # (METHOD 2.1 kinematics).
+        # (docs/method.md §2.1 kinematics).
         north = st.x_m + ax * c - ay * s + gx + g.pos_noise_m * zn
         east = st.y_m + ax * s + ay * c + gy + g.pos_noise_m * ze
         vn = st.u_mps * c - st.v_mps * s + Vx + r * (-ax * s - ay * c) + g.vel_noise_mps * zvn

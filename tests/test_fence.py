@@ -322,8 +322,8 @@ def test_fence_current_in_process_stops_short_and_keeps_station() -> None:
 
 @pytest.mark.slow
 def test_paper_field_in_process_forms_up_inside_the_fence() -> None:
-    """The Froude-scaled field trial (METHOD 6.1, 9 (d)) with the scaled recommended gains, in
-    process (true state): the issue's rig thresholds hold with room, and the fence is never
+    """The Froude-scaled field trial (docs/method.md §6.1, 9 (d)) with the scaled recommended gains,
+    in process (true state): the issue's rig thresholds hold with room, and the fence is never
     approached (its margin band starts 100 m in)."""
     from hil.scenario import resolve
     from hil.sim import metrics_for, run

@@ -1,4 +1,5 @@
-"""The coordination law (METHOD 6): slots, graph, Laplacian, speed law, closed-form cases."""
+"""The coordination law (docs/method.md §6): slots, graph, Laplacian, speed law, closed-form
+cases."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ BOATS = frozenset(f"usv{i}" for i in range(1, 6))
 
 
 def test_fig16_slots_from_bearings() -> None:
-    """METHOD 6.1 table: 80 m and 160 m at +-135 deg, starboard positive."""
+    """docs/method.md §6.1 table: 80 m and 160 m at +-135 deg, starboard positive."""
     s = resolve_slot(SlotSpec(distance_m=80, bearing_deg=135), "starboard")
     assert s.along_m == pytest.approx(-56.5685, abs=1e-4)
     assert s.lateral_m == pytest.approx(56.5685, abs=1e-4)
@@ -63,7 +64,7 @@ def test_graph_edges_directed_and_undirected() -> None:
 
 
 def test_chain_laplacian_eigenvalues() -> None:
-    """METHOD 6.3: chain eig(L) = 0, 0.382, 1.382, 2.618, 3.618; L 1 = 0."""
+    """docs/method.md §6.3: chain eig(L) = 0, 0.382, 1.382, 2.618, 3.618; L 1 = 0."""
     order = sorted(BOATS)
     lap = np.array(laplacian(parse_graph(CHAIN, BOATS), order))
     assert np.allclose(lap @ np.ones(5), 0.0)
@@ -84,7 +85,8 @@ def test_spanning_tree_and_split() -> None:
 
 
 def test_speed_law_matches_closed_form_on_a_fixed_graph() -> None:
-    """u_c = u_d - h (2/pi) atan([L xi]_j / ell) for every boat of the chain (METHOD 6.2)."""
+    """u_c = u_d - h (2/pi) atan([L xi]_j / ell) for every boat of the chain (docs/method.md
+    §6.2)."""
     spec = FormationSpec(
         graph=CHAIN,
         slots={f"usv{i}": SlotSpec(along_m=-10.0 * i, lateral_m=0.0) for i in range(1, 6)},
@@ -141,7 +143,7 @@ def test_two_boats_converge_at_the_linearised_rate() -> None:
 
 
 def test_chain_slowest_mode_decays_at_lambda2_rate() -> None:
-    """The Fiedler mode of the 5-chain decays at Gamma'(0) * 0.382 (METHOD 6.3)."""
+    """The Fiedler mode of the 5-chain decays at Gamma'(0) * 0.382 (docs/method.md §6.3)."""
     spec = FormationSpec(
         graph=CHAIN,
         slots={f"usv{i}": SlotSpec(along_m=0, lateral_m=0) for i in range(1, 6)},

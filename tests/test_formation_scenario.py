@@ -1,4 +1,4 @@
-"""The paper's five-boat formation (METHOD 9 (c)) in process: the issue's thresholds."""
+"""The paper's five-boat formation (docs/method.md §9 (c)) in process: the issue's thresholds."""
 
 from __future__ import annotations
 

@@ -1,7 +1,9 @@
-"""Adaptive-lookahead ILOS guidance (METHOD 4): wrap, lookahead, guide(), anti-windup, baselines.
+"""Adaptive-lookahead ILOS guidance (docs/method.md §4): wrap, lookahead, guide(), anti-windup,
+baselines.
 
-Tolerances are stated next to every comparison. Closed-loop checks use the kinematics of METHOD 2.4
-with perfect heading (psi = psi_d, v_b = 0), which is what the guidance analysis of 4.3-4.4 assumes.
+Tolerances are stated next to every comparison. Closed-loop checks use the kinematics of
+docs/method.md §2.4 with perfect heading (psi = psi_d, v_b = 0), which is what the guidance analysis
+of 4.3-4.4 assumes.
 """
 
 from __future__ import annotations
@@ -146,11 +148,12 @@ def test_lookahead_bounds(y: float, d_min: float, d_chi: float, sigma: float, y0
     assert lookahead(cfg, -y) == (delta, h_prime)  # even in y_e
     d0, h0 = lookahead(cfg, 0.0)
     assert d0 == pytest.approx(d_min + d_chi, rel=1e-15)  # Delta(0) = Delta_min + Delta_chi
-    assert h0 == pytest.approx(1.0 / (d_min + d_chi), rel=1e-15)  # h'(0) = 1/Delta(0) (METHOD 4.5)
+    # h'(0) = 1/Delta(0) (docs/method.md §4.5)
+    assert h0 == pytest.approx(1.0 / (d_min + d_chi), rel=1e-15)
 
 
 def test_lookahead_method_figures() -> None:
-    # METHOD 4.1 with the paper's 6 / 8 / 3: 10.1 m at 5 cm, 12.5 m at 5 mm, < 0.4 m above
+    # docs/method.md §4.1 with the paper's 6 / 8 / 3: 10.1 m at 5 cm, 12.5 m at 5 mm, < 0.4 m above
     # Delta_min beyond 1 m.
     assert lookahead(PAPER_ALG2, 0.05)[0] == pytest.approx(10.1, abs=0.05)
     assert lookahead(PAPER_ALG2, -0.005)[0] == pytest.approx(12.5, abs=0.05)
@@ -185,7 +188,7 @@ def test_lookahead_h_prime_matches_finite_difference(
 
 
 def test_lookahead_h_prime_paper_rho_near_zero() -> None:
-    # h' is continuous at 0 with the paper's rho (h'' is not, METHOD 4.5): h'(y) -> 1/14.
+    # h' is continuous at 0 with the paper's rho (h'' is not, docs/method.md §4.5): h'(y) -> 1/14.
     for y in (1e-6, 1e-8, -1e-10):
         assert lookahead(PAPER_ALG2, y)[1] == pytest.approx(1.0 / 14.0, abs=0.01)
 
@@ -249,7 +252,7 @@ def test_guide_output_bounds(
     assert abs(wrap(g.psi_d_rad - g.gamma_p_rad)) <= math.pi / 2 + 1e-12
     assert math.isfinite(g.psi_d_dot_rad_s)
     assert math.isfinite(g.w_dot) and math.isfinite(g.beta_hat_dot)
-    # It is exactly the law of METHOD 4.2.
+    # It is exactly the law of docs/method.md §4.2.
     f = path.frame(w)
     x_e, y_e = errors(f, nav.x_m, nav.y_m)
     assert (g.x_e_m, g.y_e_m) == (x_e, y_e)
@@ -257,7 +260,7 @@ def test_guide_output_bounds(
     assert g.lookahead_m == delta
     expected = f.gamma_p_rad - math.atan(y_e / delta + beta_hat)
     assert angle_diff(g.psi_d_rad, expected) < 1e-12
-    # w_dot = (v_g.t + k_s x_e)/|p'| (METHOD 3.2), 1e-12 relative.
+    # w_dot = (v_g.t + k_s x_e)/|p'| (docs/method.md §3.2), 1e-12 relative.
     c, s = math.cos(f.gamma_p_rad), math.sin(f.gamma_p_rad)
     v_t = nav.vg_x_mps * c + nav.vg_y_mps * s
     assert g.w_dot == pytest.approx((v_t + cfg.k_s * x_e) / f.ds_dw, rel=1e-12, abs=1e-12)
@@ -308,7 +311,7 @@ def test_psi_d_dot_matches_time_derivative(
     cfg: GuidanceConfig,
     which: str,
 ) -> None:
-    """Analytic psi_d_dot (METHOD 4.5) against a central difference along the motion."""
+    """Analytic psi_d_dot (docs/method.md §4.5) against a central difference along the motion."""
     cfg = dataclasses.replace(cfg, sideslip_feedforward="off")
     path: Path = StraightPath((0.0, 0.0), (700.0, 300.0)) if which == "line" else paper_path()
     f0 = path.frame(w0)
@@ -330,7 +333,7 @@ def test_psi_d_dot_matches_time_derivative(
 
 
 def test_psi_d_dot_includes_model_feedforward_rate() -> None:
-    """psi_d_dot includes beta_ff_dot of the model feed-forward state (METHOD 4.5)."""
+    """psi_d_dot includes beta_ff_dot of the model feed-forward state (docs/method.md §4.5)."""
     cfg = GuidanceConfig(sideslip_feedforward="model")
     path = paper_path()
     w0 = 353.0
@@ -360,12 +363,12 @@ def test_guide_feedforward_modes() -> None:
     f = path.frame(w)
     delta = lookahead(base, 2.0)[0]
     atan_e = math.atan(2.0 / delta + 0.1)
-    # measured: beta_ff = atan2(v_b_ff, max(u, 0.5)) (METHOD 4.2), 1e-12 rad.
+    # measured: beta_ff = atan2(v_b_ff, max(u, 0.5)) (docs/method.md §4.2), 1e-12 rad.
     g = run_guide(dataclasses.replace(base, sideslip_feedforward="measured"), path, nav, w, 0.1,
                   v_b_ff=0.4)  # fmt: skip
     assert angle_diff(g.psi_d_rad, f.gamma_p_rad - math.atan2(0.4, 2.0) - atan_e) < 1e-12
     # model: beta_ff = atan2(v_ff, u) of the model state, whose rate is the zero dynamics driven
-    # by the path's turn rate: v_ff_dot = X(u) gamma_p_dot + Y v_ff (METHOD 2.4).
+    # by the path's turn rate: v_ff_dot = X(u) gamma_p_dot + Y v_ff (docs/method.md §2.4).
     g = run_guide(dataclasses.replace(base, sideslip_feedforward="model"), path, nav, w, 0.1,
                   v_b_ff=0.4)  # fmt: skip
     gamma_p_dot = f.kappa_per_m * f.ds_dw * g.w_dot
@@ -535,7 +538,7 @@ def test_autopilot_beta_hat_sits_on_the_bound() -> None:
 def test_adaptation_sign(
     y_e: float, u: float, beta_hat: float, heading: float, cfg: GuidanceConfig
 ) -> None:
-    # METHOD 4.3: beta_hat_dot has the sign of y_e (gamma U Delta > 0).
+    # docs/method.md §4.3: beta_hat_dot has the sign of y_e (gamma U Delta > 0).
     path = StraightPath((0.0, 0.0), (500.0 * math.cos(heading), 500.0 * math.sin(heading)))
     for sign in (1.0, -1.0):
         nav = nav_at(path, 50.0, sign * y_e, u=u)
@@ -604,7 +607,8 @@ def simulate_kinematic(
 def test_plain_los_steady_offset_fixed_point(
     heading: float, U: float, vn_frac: float, v_t: float, delta: float
 ) -> None:
-    """psi_d = gamma_p - asin(V_n/U) exactly at y_e = Delta tan(asin(V_n/U)) (METHOD 4.4)."""
+    """psi_d = gamma_p - asin(V_n/U) exactly at y_e = Delta tan(asin(V_n/U)) (docs/method.md
+    §4.4)."""
     cfg = dataclasses.replace(PLAIN_LOS, delta_min_m=delta)
     path = StraightPath((5.0, 7.0), (5.0 + 900 * math.cos(heading), 7 + 900 * math.sin(heading)))
     V_n = vn_frac * U
@@ -627,7 +631,7 @@ def test_plain_los_scenario_a_offset_and_convergence() -> None:
     """Scenario (a): U = 3, current 0.2 m/s towards 30 deg, Delta = 8 -> y_ss = 0.267 m."""
     current = (0.2 * math.cos(math.radians(30)), 0.2 * math.sin(math.radians(30)))
     y_ss = 8.0 * math.tan(math.asin(0.1 / 3.0))
-    assert y_ss == pytest.approx(0.267, abs=5e-4)  # METHOD 4.4
+    assert y_ss == pytest.approx(0.267, abs=5e-4)  # docs/method.md §4.4
     path = StraightPath((-200.0, 0.0), (3000.0, 0.0))
     y_e, b = simulate_kinematic(PLAIN_LOS, path, -10.0, 3.0, current, 120.0)
     # Converges to the steady offset, on the side the current pushes to (+n), 1 mm.
@@ -637,7 +641,7 @@ def test_plain_los_scenario_a_offset_and_convergence() -> None:
 
 @pytest.mark.parametrize("cfg", [GuidanceConfig(sideslip_feedforward="off"), PAPER_ALG2])
 def test_ilos_removes_the_offset(cfg: GuidanceConfig) -> None:
-    """With the integral term y_e -> 0 and beta_hat -> tan(asin(V_n/U)) (METHOD 4.3)."""
+    """With the integral term y_e -> 0 and beta_hat -> tan(asin(V_n/U)) (docs/method.md §4.3)."""
     cfg = dataclasses.replace(cfg, sideslip_feedforward="off", gamma=0.005)
     current = (0.2 * math.cos(math.radians(30)), 0.2 * math.sin(math.radians(30)))
     path = StraightPath((-200.0, 0.0), (3000.0, 0.0))
@@ -650,8 +654,8 @@ def test_ilos_removes_the_offset(cfg: GuidanceConfig) -> None:
 def test_speed_envelope_ignores_yaw_rate_noise_when_filtered(
     filter_s: float, keeps_speed: bool
 ) -> None:
-    """At 10 kn this hull's torque budget (40 N m) sustains only ~0.04 rad/s, so METHOD 5.4-5's
-    envelope on the measured |r| cuts the speed on every small heading correction and on
+    """At 10 kn this hull's torque budget (40 N m) sustains only ~0.04 rad/s, so docs/method.md
+    §5.4-5's envelope on the measured |r| cuts the speed on every small heading correction and on
     gyro noise; its low-passed |r| does not, while a sustained turn still counts."""
     ctl = ControlConfig(
         limits=LimitsConfig(max_surge_force_n=30.0, max_yaw_moment_nm=40.0),

@@ -1,6 +1,7 @@
-"""Paths (METHOD 3): spline against scipy, the paper's curve, projection, extensions, offsets.
+"""Paths (docs/method.md §3): spline against scipy, the paper's curve, projection, extensions,
+offsets.
 
-scipy's CubicSpline is the independent reference for the C2 chord-length spline (METHOD 3.1
+scipy's CubicSpline is the independent reference for the C2 chord-length spline (docs/method.md §3.1
 [choice]); it is a test-only dependency. Tolerances are stated next to every comparison.
 """
 
@@ -49,7 +50,7 @@ def reference(pts: np.ndarray) -> tuple[np.ndarray, CubicSpline]:
 
 
 def ref_frame(cs: CubicSpline, w: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Position, gamma_p, kappa, |p'| from scipy's derivatives (METHOD 3.1 formulas)."""
+    """Position, gamma_p, kappa, |p'| from scipy's derivatives (docs/method.md §3.1 formulas)."""
     p, d1, d2 = cs(w), cs(w, 1), cs(w, 2)
     speed = np.hypot(d1[:, 0], d1[:, 1])
     gamma = np.arctan2(d1[:, 1], d1[:, 0])
@@ -146,8 +147,8 @@ def test_three_waypoints_give_scipy_parabola() -> None:
 
 def test_paper_spline_parameter_range_and_length() -> None:
     path = paper_path()
-    assert path.w_end == pytest.approx(671.18, abs=0.005)  # METHOD 3.1: 0..671.18
-    assert path.length_m == pytest.approx(688.0, abs=0.5)  # METHOD 3.1: 688 m
+    assert path.w_end == pytest.approx(671.18, abs=0.005)  # docs/method.md §3.1: 0..671.18
+    assert path.length_m == pytest.approx(688.0, abs=0.5)  # docs/method.md §3.1: 688 m
     # Arc length by adaptive quadrature of scipy's |p'| (independent of the path's table).
     _, cs = reference(np.array(PAPER_WAYPOINTS))
     knots = chord_knots(np.array(PAPER_WAYPOINTS))
@@ -170,7 +171,7 @@ def test_paper_spline_curvature_speed_and_tangent() -> None:
     path = paper_path()
     w, kappa, speed = paper_kappa_dense()
     i = int(np.argmax(np.abs(kappa)))
-    assert abs(kappa[i]) == pytest.approx(0.00854, abs=5e-6)  # METHOD 3.1: 0.00854 1/m
+    assert abs(kappa[i]) == pytest.approx(0.00854, abs=5e-6)  # docs/method.md §3.1: 0.00854 1/m
     assert 1.0 / abs(kappa[i]) == pytest.approx(117.0, abs=0.5)  # R_min 117 m
     assert w[i] == pytest.approx(353.0, abs=1.0)  # at w ~ 353
     f = path.frame(float(w[i]))
@@ -318,7 +319,8 @@ def test_straight_nearest_closed_form(
 
 
 def test_errors_sign_convention() -> None:
-    # METHOD 1: n = [-sin g, cos g], y_e = (p - p_p).n: along +x, a point at +y has y_e > 0.
+    # docs/method.md §1: n = [-sin g, cos g], y_e = (p - p_p).n: along +x, a point at +y has y_e >
+    # 0.
     east = StraightPath((0.0, 0.0), (100.0, 0.0))
     w = east.nearest(10.0, 5.0)
     assert w == 10.0

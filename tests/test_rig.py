@@ -101,7 +101,7 @@ def test_noisy_meets_thresholds(noisy: tuple[ResolvedScenario, Path, dict[str, A
 FULL_VARIANT_THRESHOLDS = {
     "noisy-lag-0.10": (90.0, 0.35, 1.0, 0.1),
     "noisy-lag-0.20": (90.0, 0.35, 1.0, 0.1),
-    # Relative speed is not observable from GNSS on a straight line (METHOD 7.1).
+    # Relative speed is not observable from GNSS on a straight line (docs/method.md §7.1).
     "noisy-mismatch": (90.0, 0.4, 1.0, 0.35),
 }
 
@@ -177,7 +177,7 @@ def test_fault_corrupt_bytes_no_crash_and_still_tracks(
     assert doc["serve"]["boats"]["usv1"]["corruptions_injected"] > 0
     assert doc["serve"]["boats"]["usv1"]["garbage_bytes_injected"] > 0
     assert doc["exit_codes"]["usv1"] == 0  # no crash, clean exit
-    assert m["cross_track_rms_m"] <= 0.35  # measured 0.16 m on this seed (README)
+    assert m["cross_track_rms_m"] <= 0.35  # measured 0.16 m on this seed
 
 
 def test_fault_corrupt_bytes_meets_noisy_thresholds(

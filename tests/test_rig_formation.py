@@ -1,7 +1,7 @@
 """Five boats with real processes: `usv-hil serve` + five `usv-onboard` + zenoh on loopback.
 
-Issue #4's rig checks on the paper's formation (METHOD 9 (c)), Table 2 initial states, on the
-rig's clock at 4x; times are simulated seconds. Formation and cross-track figures come from
+Issue #4's rig checks on the paper's formation (docs/method.md §9 (c)), Table 2 initial states, on
+the rig's clock at 4x; times are simulated seconds. Formation and cross-track figures come from
 the emulator's truth; when a boat noticed a neighbour go comes from that boat's own per-tick
 record (state.csv), since that is the behaviour under test.
 """
@@ -29,13 +29,9 @@ FORMATION = ROOT / "config" / "scenarios" / "paper-formation.yaml"
 pytestmark = pytest.mark.rig
 
 
-# CI runs the five boats at 2x, not the scenario's 4x: on this 2-core machine the headroom keeps
-# telemetry delays (wall time, multiplied into simulated time) short. At 4x the fault run failed
-# its recovery checks 1 time in 4 (session 2); at 3x, once ATTITUDE went to 40 Hz, 1 in 2 today
-# (the restarted and the resumed boats still 4 m and 20 m out at the next fault). Session 4
-# found two causes that were not load: a restart's speed reference starting from sternway, and
-# a stopped process coming back with every message stamped too old (README, "The paper's
-# formation"). Both are fixed; 2x stays until runs at 3-4x show the headroom is not needed.
+# CI runs the five boats at 2x, not the scenario's 4x: on a 2-core machine the headroom keeps
+# telemetry delays (wall time, multiplied into simulated time) short enough for the fault run's
+# recovery checks (docs/rig.md).
 RIG_SPEED = 2.0
 
 

@@ -60,7 +60,7 @@ def test_straight_plain_los_steady_offset(
     straight: dict[str, tuple[ResolvedScenario, RunResult, BoatMetrics]],
 ) -> None:
     r, result, m = straight["plain-los"]
-    # METHOD 4.4: y_ss = Delta tan(asin(V_n / U)), V_n = V_c . n (path along +x: n = +y).
+    # docs/method.md §4.4: y_ss = Delta tan(asin(V_n / U)), V_n = V_c . n (path along +x: n = +y).
     _, V_y = r.config.current.velocity(0.0)
     U = r.config.mission.speed_mps
     expected = r.config.autopilot.guidance.delta_min_m * math.tan(math.asin(V_y / U))
@@ -79,7 +79,7 @@ def test_straight_alg2_overshoots_less_than_alg1(
     alg1 = straight["paper-alg1"][2].overshoot_m
     alg2 = straight["paper-alg2"][2].overshoot_m
     assert alg2 < alg1
-    # METHOD 0.6: windup sets the overshoot, roughly 22 m against 6 m.
+    # docs/method.md §0.6: windup sets the overshoot, roughly 22 m against 6 m.
     assert alg1 > 10.0
 
 
@@ -125,10 +125,10 @@ def _variant_of(name: str, override: dict[str, object]) -> ResolvedScenario:
 
 
 def test_measured_sideslip_feedforward_limit_cycles_under_mismatch() -> None:
-    """Why the default feed-forward is the model-based one (README, Deviations from METHOD.md).
+    """Why the default feed-forward is the model-based one (docs/method.md §8).
 
-    METHOD 4.2 feeds forward the MEASURED sideslip. That closes a fast loop psi -> v_b -> psi_d
-    whose gain is about -X(u)/u = 0.76 at 3 m/s; against a plant whose m22 is 10 % higher it
+    docs/method.md §4.2 feeds forward the MEASURED sideslip. That closes a fast loop psi -> v_b ->
+    psi_d whose gain is about -X(u)/u = 0.76 at 3 m/s; against a plant whose m22 is 10 % higher it
     settles into a heading oscillation that misses the 0.05 m steady-state figure, while the
     model-based feed-forward (steady-turn sideslip for the path's own turn rate) converges.
     """
@@ -152,7 +152,8 @@ def test_measured_sideslip_feedforward_limit_cycles_under_mismatch() -> None:
 
 
 def test_sideslip_rate_feedforward_limit_cycles_with_recommended_gains() -> None:
-    """METHOD 4.5's beta_ff_dot in psi_d_dot, with k1 = 10, k2 = 25 and tau_d = 0.1 s at 20 Hz.
+    """docs/method.md §4.5's beta_ff_dot in psi_d_dot, with k1 = 10, k2 = 25 and tau_d = 0.1 s at 20
+    Hz.
 
     beta_ff_dot contains v_b_dot = X r + Y v_b, so psi_d_ddot (dirty derivative) contains
     X r_dot / u: the heading law then fights its own acceleration and the loop limit-cycles.

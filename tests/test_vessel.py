@@ -1,4 +1,5 @@
-"""The controller's vessel model against METHOD 2 and against the plant's original equations."""
+"""The controller's vessel model against docs/method.md §2 and against the plant's original
+equations."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ def model(params: VesselParams) -> VesselModel:
 
 
 def test_derived_constants_match_method_2(model: VesselModel) -> None:
-    # METHOD 0.2 and 2.4 (b22 = 0 special case).
+    # docs/method.md §0.2 and 2.4 (b22 = 0 special case).
     assert model.eps_m == pytest.approx(-0.347574, abs=1e-6)
     assert model.g_r == pytest.approx(0.366340, abs=1e-6)
     assert model.Y(0.0) == pytest.approx(-0.207101, abs=1e-6)
@@ -42,7 +43,7 @@ def test_derived_constants_match_method_2(model: VesselModel) -> None:
     # F_r = -0.183258 r + (0.0401078 - 2.930719 u) v_b
     assert model.F_r(0.0, 0.0, 1.0) == pytest.approx(-0.183258, abs=1e-6)
     assert model.F_r(0.0, 1.0, 0.0) == pytest.approx(0.0401078, abs=1e-7)
-    # METHOD prints -2.930719; -m22 (m22 - m11)/det = -2.9307238 exactly, so 1e-5 here.
+    # docs/method.md prints -2.930719; -m22 (m22 - m11)/det = -2.9307238 exactly, so 1e-5 here.
     assert model.F_r(1.0, 1.0, 0.0) - model.F_r(0.0, 1.0, 0.0) == pytest.approx(-2.930719, abs=1e-5)
     # The paper's printed gain (b32 m22 - b32 m23)/det = 0.4937 is 34.8 % too high (errata 6).
     printed = (model.b32 * model.m22 - model.b32 * model.m23) / model.det
@@ -50,7 +51,7 @@ def test_derived_constants_match_method_2(model: VesselModel) -> None:
 
 
 def test_steady_turn_torque_table(model: VesselModel) -> None:
-    # METHOD 2.5: T_r / r [N m per rad/s] = -c(u)/g_r.
+    # docs/method.md §2.5: T_r / r [N m per rad/s] = -c(u)/g_r.
     table = {0.5: -6.6, 1.0: -28.5, 1.5: -65.1, 2.0: -116.4, 3.0: -263.3, 5.144: -777.0}
     for u, expected in table.items():
         assert -model.steady_turn_coefficient(u) / model.g_r == pytest.approx(expected, abs=0.06)
@@ -78,12 +79,13 @@ def _rk4(f: Callable[[float, State], State], s: State, t: float, h: float) -> St
 
 
 def test_transformed_model_agrees_with_original(model: VesselModel, params: VesselParams) -> None:
-    """METHOD 2.5: drive both models in closed loop for 60 s from the same state.
+    """docs/method.md §2.5: drive both models in closed loop for 60 s from the same state.
 
     The hull is open-loop unstable above 0.14 m/s, so a PD heading law (on the physical heading
     and yaw rate, identical in both coordinates) and a time-varying surge force keep it bounded
     while u sweeps from about 0.8 to 2.4 m/s. The plant integrates the ORIGINAL eq. (1)-(6) at
-    the body origin; the other side integrates the transformed pivot-point model of METHOD 2.4.
+    the body origin; the other side integrates the transformed pivot-point model of docs/method.md
+    §2.4.
     """
     current = CurrentConfig(speed_mps=0.2, direction_deg=30.0)
     plant = Plant(plant_params_from_vessel(params, 0.0), current)

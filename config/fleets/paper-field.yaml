@@ -1,4 +1,4 @@
-# The fleet file of the paper's field experiment (Section 6.3, METHOD 6.1): three boats at 15 kn
+# The fleet file of the paper's field experiment (Section 6.3, docs/method.md §6.1): three boats at 15 kn
 # due east across the bay, USV1 at the apex, USV2 and USV3 300 m behind on either side.
 # The boats' ship files name the hull (a Froude-scaled field boat: issue #5) and their radios.
 fleet_id: field3

@@ -1,4 +1,4 @@
-# The fleet file of the paper's five-boat formation (METHOD 6, 9 (c)): shared by every boat of
+# The fleet file of the paper's five-boat formation (docs/method.md §6, 9 (c)): shared by every boat of
 # the fleet, unchanged. Each ship file names it under `fleet.file` and adds its own zenoh session.
 fleet_id: paper5
 # Origin of the local NED frame (x north, y east) the reference path is given in.
@@ -21,5 +21,5 @@ formation:
     usv3: {along_m: 0, lateral_m: 0}
     usv4: {distance_m: 80, bearing_deg: -135}
     usv5: {distance_m: 160, bearing_deg: -135}
-  # u_c = u_d - h (2/pi) atan(e / ell) (METHOD 6.2); a neighbour silent for stale_after_s drops out.
+  # u_c = u_d - h (2/pi) atan(e / ell) (docs/method.md §6.2); a neighbour silent for stale_after_s drops out.
   coordination: {h_mps: 1.0, ell_m: 5.0, stale_after_s: 2.0}

@@ -1,4 +1,4 @@
-# The paper's straight-path scenario (METHOD 9 (a), 300 s) on the bench: real processes, a real
+# The paper's straight-path scenario (docs/method.md §9 (a), 300 s) on the bench: real processes, a real
 # pty, ArduPilot-Rover-like flight-controller emulation, the state estimator in the loop.
 # `usv-hil rig config/scenarios/hil-straight.yaml --out out/hil-straight [--variant NAME]`
 name: hil-straight
@@ -18,7 +18,7 @@ boats:
     initial: {x_m: 30, y_m: -100, psi_deg: 45, u_mps: 0.5}
 
 # The controller: recommended law with the saturation layers (|T_u| <= 20 N, |T_r| <= 20 N m
-# come from the thruster model below) and the thrust-lag extension of METHOD 5.6.
+# come from the thruster model below) and the thrust-lag extension of docs/method.md §5.6.
 autopilot:
   guidance: {delta_min_m: 6, delta_chi_m: 8, sigma: 3, gamma: 0.002}
   control:

@@ -1,5 +1,5 @@
-# METHOD.md 9 (b): the paper's curved-path experiment (Section 6.1, Figures 10-15).
-# C2 spline through the paper's waypoints (METHOD 3.1); start (-5, -5) m, 7 m behind the start of
+# docs/method.md §9 (b): the paper's curved-path experiment (Section 6.1, Figures 10-15).
+# C2 spline through the paper's waypoints (docs/method.md §3.1); start (-5, -5) m, 7 m behind the start of
 # the path, heading 45 deg, u0 = 0.5 m/s; u_d = 3 m/s; the same current as (a).
 # Evaluated until the end of the path (about 230 s); steady state from t = 30 s.
 name: paper-curved

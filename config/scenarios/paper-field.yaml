@@ -1,4 +1,4 @@
-# The paper's sea trial (Section 6.3, METHOD 6.1): three boats at 15 kn due east across the bay,
+# The paper's sea trial (Section 6.3, docs/method.md §6.1): three boats at 15 kn due east across the bay,
 # USV1 at the apex, USV2/USV3 300 m behind at -135/+135 deg, Table 3 starts (at rest), a 3.7 m/s
 # south-easterly wind, the electronic fence a rectangle with 500 m to spare. The hull is the
 # Table 1 model Froude-scaled to 8.28 m (config/vessels/field-boat.yaml), its thrust limits and
@@ -70,7 +70,7 @@ hil:
   sensors:
     gnss: {pos_noise_m: 1.0, gm_sigma_m: 0.5, eph_m: 1.5}
 
-# Each usv-onboard's estimator (METHOD 7.1), tuned for the field: the GNSS noise above, and a
+# Each usv-onboard's estimator (docs/method.md §7.1), tuned for the field: the GNSS noise above, and a
 # surge model that is not trusted. The windage is not in the vessel model, so at 15 kn into the
 # wind's 2.6 m/s head component the hull is ~1 m/s slower than the model says for its thrust.
 # On a straight leg GNSS cannot tell that from a head current; with the default surge random

@@ -1,7 +1,7 @@
-# METHOD.md 9 (c): the paper's five-boat formation (Section 6.2, Figures 16-26), 600 s.
-# Reference path y = -x (METHOD's {i} frame: x north, y east), from 1 km before the origin to 5 km
+# docs/method.md §9 (c): the paper's five-boat formation (Section 6.2, Figures 16-26), 600 s.
+# Reference path y = -x (the method's {i} frame: x north, y east), from 1 km before the origin to 5 km
 # past it, traversed towards +x/-y. USV3 is the apex; USV1/USV2 take the starboard slots
-# (METHOD 6.1). Table 2 initial states; rotating 0.5 m/s current; u_d = 10 kn; chain graph.
+# (docs/method.md §6.1). Table 2 initial states; rotating 0.5 m/s current; u_d = 10 kn; chain graph.
 #   usv-hil sim config/scenarios/paper-formation.yaml --out out/paper-formation
 #   usv-hil rig config/scenarios/paper-formation.yaml --out out/rig-formation --variant compensated
 name: paper-formation
@@ -22,14 +22,14 @@ path:
   waypoints: [[-707.1067811865476, 707.1067811865476], [3535.533905932738, -3535.533905932738]]
 mission: {speed_mps: 5.144444444444445}   # 10 kn
 plant: {thrust_lag_s: 0.15}                # the emulator's default lag, in `sim` too
-boats:                                     # Table 2 (psi in degrees, r in rad/s: METHOD 8 #26)
+boats:                                     # Table 2 (psi in degrees, r in rad/s: docs/method.md §8 #26)
   usv1: {initial: {x_m: 0, y_m: 120, psi_deg: 0, u_mps: 0, v_mps: 0, r_rad_s: 0}}
   usv2: {initial: {x_m: 0, y_m: 85, psi_deg: 45, u_mps: 0, v_mps: 0, r_rad_s: 0}}
   usv3: {initial: {x_m: 0, y_m: 55, psi_deg: 60, u_mps: 1, v_mps: 0, r_rad_s: 0}}
   usv4: {initial: {x_m: 70, y_m: 0, psi_deg: 90, u_mps: 2, v_mps: 1, r_rad_s: 0}}
   usv5: {initial: {x_m: 120, y_m: 0, psi_deg: 0, u_mps: 2.5, v_mps: 1, r_rad_s: 0.5}}
 
-# Slots by distance and bearing from the apex, bearings positive to starboard (METHOD 6.1):
+# Slots by distance and bearing from the apex, bearings positive to starboard (docs/method.md §6.1):
 # a = L cos(phi), l = L sin(phi); 135 deg = behind on the starboard side.
 formation:
   bearing_positive: starboard

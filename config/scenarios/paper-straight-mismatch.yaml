@@ -1,5 +1,5 @@
 # The straight-path scenario with the recommended law against plants that differ from the vessel
-# file the controller uses (METHOD 5.3): m22 10 % higher, or b32 (torque effectiveness) 20 % lower.
+# file the controller uses (docs/method.md §5.3): m22 10 % higher, or b32 (torque effectiveness) 20 % lower.
 name: paper-straight-mismatch
 description: Recommended law against mismatched plants
 vessel: ../vessels/paper-model.yaml

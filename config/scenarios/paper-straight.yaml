@@ -1,4 +1,4 @@
-# METHOD.md 9 (a): the paper's straight-path experiment (Section 6.1, Figures 4-9).
+# docs/method.md §9 (a): the paper's straight-path experiment (Section 6.1, Figures 4-9).
 # Path y = 0 (gamma_p = 0) from x = -200 m to 3000 m; start (30, -100) m, heading 45 deg, u0 = 0.5 m/s;
 # u_d = 3 m/s; current 0.2 m/s towards 30 deg, so the true crab angle is about asin(0.1/3) = 0.033 rad.
 # The base configuration is the recommended law; variants override only what they name.
@@ -18,7 +18,7 @@ boats:
   usv1:
     initial: {x_m: 30, y_m: -100, psi_deg: 45, u_mps: 0.5}
 
-# Recommended (METHOD 7 defaults): adaptive lookahead, anti-windup, sideslip feed-forward,
+# Recommended (docs/method.md §7 defaults): adaptive lookahead, anti-windup, sideslip feed-forward,
 # k1 = 10, k2 = 25, k3 = 5, no actuator limits (as in the paper).
 autopilot:
   guidance: {delta_min_m: 6, delta_chi_m: 8, sigma: 3, gamma: 0.002, anti_windup: true,
@@ -26,7 +26,7 @@ autopilot:
   control: {k1: 10, k2: 25, k3: 5}
 
 variants:
-  # METHOD 4.4: plain LOS, fixed lookahead 8 m, no integral term; the paper's gains.
+  # docs/method.md §4.4: plain LOS, fixed lookahead 8 m, no integral term; the paper's gains.
   plain-los:
     autopilot:
       guidance: {delta_min_m: 8, delta_chi_m: 0, gamma: 0, anti_windup: false,
@@ -45,7 +45,7 @@ variants:
                  sideslip_feedforward: "off", freeze_when_torque_saturated: false}
       control: {k1: 5, k2: 3, k3: 5}
   recommended: {}
-  # With actuator limits and the saturation layers of METHOD 5.4.
+  # With actuator limits and the saturation layers of docs/method.md §5.4.
   recommended-limited:
     autopilot:
       control:

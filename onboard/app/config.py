@@ -129,7 +129,8 @@ class RecordConfig:
 
 @dataclass(frozen=True)
 class FleetConfig:
-    """The fleet file every boat of a formation shares (METHOD 6): where, how fast, who is where.
+    """The fleet file every boat of a formation shares (docs/method.md §6): where, how fast, who is
+    where.
 
     The reference path and u_d are the formation's; each boat follows its slot's offset path.
     """
@@ -147,7 +148,7 @@ class FleetConfig:
         _check_name("fleet_id", self.fleet_id)
         h = self.formation.coordination.h_mps
         if self.mission.min_speed_mps <= h:
-            # METHOD 6.2: u_d in [u_min + h, u_max - h], so that u_c stays positive.
+            # docs/method.md §6.2: u_d in [u_min + h, u_max - h], so that u_c stays positive.
             raise ValueError(
                 f"mission: u_d ({self.mission.min_speed_mps:g} m/s at its lowest) must exceed "
                 f"the coordination bound h ({h:g} m/s)"

@@ -224,7 +224,7 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
     fault_late_s = cfg.failsafe.overrun_fault_s
     # Tick on the fleet's period grid (fleet time a multiple of the period), so that every boat
     # ticks at the same instants and a neighbour's sample is one period old when it is used, not
-    # up to two (METHOD 6.3's extrapolation covers the rest).
+    # up to two (docs/method.md §6.3's extrapolation covers the rest).
     t_next = clock.now_s() + (-clock.fleet_time_s()) % period
     stats = LoopStats()
     last_prune_s = clock.now_s()
@@ -269,7 +269,7 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
         link.close()
         if fleet is not None:
             log.info("fleet counters %s", json.dumps(fleet.counters()))
-            fleet.close()  # a zenoh session left open hangs the exit (DESIGN 4)
+            fleet.close()  # a zenoh session left open hangs the exit (docs/design.md §4)
         if recorder is not None:
             recorder.close()
         log.info("loop stats %s", json.dumps(stats.summary()))

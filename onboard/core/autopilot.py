@@ -1,11 +1,11 @@
 """One control tick: (navigation state, time, mission speed) -> (thrust command, status). Pure.
 
-This composes the per-cycle algorithm of METHOD 7: path and errors, guidance, heading reference,
-speed reference and envelope, the feedback-linearising laws, saturation, and the integration of
-the controller's own states (path parameter w, drift estimate beta_hat, reference model, dirty
-derivative, speed reference, modelled thrust) with forward Euler. Time comes in as an argument;
-the integration step is the measured interval between ticks, so the same object runs in the
-in-process simulator, on the bench and at sea.
+This composes the per-cycle algorithm of docs/method.md §7: path and errors, guidance, heading
+reference, speed reference and envelope, the feedback-linearising laws, saturation, and the
+integration of the controller's own states (path parameter w, drift estimate beta_hat, reference
+model, dirty derivative, speed reference, modelled thrust) with forward Euler. Time comes in as an
+argument; the integration step is the measured interval between ticks, so the same object runs in
+the in-process simulator, on the bench and at sea.
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ class Autopilot:
         self._r_last = 0.0
 
     def reset(self, nav: NavState) -> None:
-        """(Re-)initialise on the path by a global nearest-point search (METHOD 3.2).
+        """(Re-)initialise on the path by a global nearest-point search (docs/method.md §3.2).
 
         The drift estimate beta_hat survives a re-engagement (after a failsafe): it describes
         the current, which a few seconds of neutral thrust did not change.
@@ -130,7 +130,7 @@ class Autopilot:
         return self.path.frame(self.w).gamma_p_rad
 
     def _integrate(self, dt: float) -> None:
-        """Forward Euler over the interval since the last tick (METHOD 7 step 8)."""
+        """Forward Euler over the interval since the last tick (docs/method.md §7 step 8)."""
         self.w += dt * self._w_dot
         b = self.beta_hat + dt * self._beta_hat_dot
         gcfg = self.cfg.guidance
@@ -191,22 +191,20 @@ class Autopilot:
         psi_d_path = psi_d
         if separation is not None:
             if fence is None:
-                psi_d, psi_d_dot, u_mission_mps = separation.apply(
-                    psi_d, psi_d_dot, u_mission_mps
-                )
+                psi_d, psi_d_dot, u_mission_mps = separation.apply(psi_d, psi_d_dot, u_mission_mps)
                 if separation.heading_offset_rad != 0.0:
                     # Off the path on purpose: the cross-track error is ours, not the current's.
                     beta_hat_dot = 0.0
             elif separation.speed_cap_mps is not None:
                 u_mission_mps = min(u_mission_mps, separation.speed_cap_mps)
 
-        # Heading reference (METHOD 7 step 4).
+        # Heading reference (docs/method.md §7 step 4).
         ref_cfg = ccfg.reference_model
         if self._first_tick:
             self.psi_d_dot_filtered = psi_d_dot
             if not ref_cfg.enabled:
                 self.psi_r, self.r_r = psi_d, psi_d_dot
-        # Dirty derivative of psi_d_dot -> psi_d_ddot (METHOD 4.5).
+        # Dirty derivative of psi_d_dot -> psi_d_ddot (docs/method.md §4.5).
         self._dd_dot = (psi_d_dot - self.psi_d_dot_filtered) / ccfg.tau_d_s
         r_limit = r_max if r_max is not None else ref_cfg.r_cap
         if ref_cfg.enabled:
@@ -219,7 +217,7 @@ class Autopilot:
             self._r_r_dot = 0.0
             ref = HeadingReference(psi_d, psi_d_dot, self._dd_dot)
 
-        # Speed reference (METHOD 7 step 5): envelope, then the rate limiter.
+        # Speed reference (docs/method.md §7 step 5): envelope, then the rate limiter.
         u_cmd = u_mission_mps
         if ccfg.speed_envelope and self._T_r_max is not None:
             u_cmd = ctl.speed_envelope(
@@ -227,7 +225,7 @@ class Autopilot:
             )
         self._u_ref_dot = ctl.speed_reference_rate(ccfg, u_cmd, self.u_ref)
 
-        # Control laws (METHOD 7 step 6) and saturation (step 7).
+        # Control laws (docs/method.md §7 step 6) and saturation (step 7).
         T_u = ctl.surge_force(vessel, ccfg, u, v_b, r, self.u_ref, self._u_ref_dot)
         if ccfg.thrust_lag.enabled:
             T_r = ctl.heading_moment_lag_extended(
@@ -238,7 +236,8 @@ class Autopilot:
         path_complete = self.w >= self.path.w_end and fence is None
         neutral = fence is not None and fence.neutral
         if path_complete or neutral or not (math.isfinite(T_u) and math.isfinite(T_r)):
-            # End of path (METHOD 3.2): stop. Non-finite output never reaches the actuators.
+            # End of path (docs/method.md §3.2): stop. Non-finite output never reaches the
+            # actuators.
             T_u, T_r = 0.0, 0.0
         T_u, surge_sat = ctl.saturate(T_u, self._T_u_min, self._T_u_max)
         T_r_lim = self._T_r_max

@@ -1,15 +1,17 @@
-"""Feedback-linearising heading and surge control with saturation layers (METHOD 5).
+"""Feedback-linearising heading and surge control with saturation layers (docs/method.md §5).
 
-- Heading law (paper eq. 31 as corrected, METHOD 5.1):
+- Heading law (paper eq. 31 as corrected, docs/method.md §5.1):
       T_r = (1/g_r) [ -F_r + r_r_dot - k1 (r - r_r) - k2 wrap(psi - psi_r) ]
-- Surge law (paper eq. 32 as corrected, METHOD 5.2):
+- Surge law (paper eq. 32 as corrected, docs/method.md §5.2):
       T_u = (m11/b11) [ -F_u + u_ref_dot - k3 (u - u_ref) ]
-- Thrust-lag extension of the heading law by one order (METHOD 5.6).
-- Saturation layers (METHOD 5.4): hard output limits, rate-limited speed reference, a heading
+- Thrust-lag extension of the heading law by one order (docs/method.md §5.6).
+- Saturation layers (docs/method.md §5.4): hard output limits, rate-limited speed reference, a
+heading
   reference model sized from the torque budget, the speed envelope. The lookahead floor lives in
   guidance and uses `TorqueBudget.r_max`.
 
-Pure functions and a table built once; the controller states are integrated by onboard.core.autopilot.
+Pure functions and a table built once; the controller states are integrated by
+onboard.core.autopilot.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from onboard.core.vessel import VesselModel
 
 @dataclass(frozen=True)
 class ReferenceModelConfig:
-    """Rate- and acceleration-limited heading reference (METHOD 5.4-3)."""
+    """Rate- and acceleration-limited heading reference (docs/method.md §5.4-3)."""
 
     enabled: bool = False
     omega_p: float = num(default=1.0, gt=0.0, unit="rad/s")
@@ -37,7 +39,8 @@ class ReferenceModelConfig:
 
 @dataclass(frozen=True)
 class LimitsConfig:
-    """Actuator limits the controller respects (METHOD 5.4-1); absent = unlimited (the paper)."""
+    """Actuator limits the controller respects (docs/method.md §5.4-1); absent = unlimited (the
+    paper)."""
 
     max_surge_force_n: float | None = num(default=None, gt=0.0, unit="N")
     max_reverse_surge_force_n: float | None = num(default=None, gt=0.0, unit="N")  # default: max
@@ -46,7 +49,7 @@ class LimitsConfig:
 
 @dataclass(frozen=True)
 class ThrustLagConfig:
-    """One-order extension of the heading law for thruster lag (METHOD 5.6)."""
+    """One-order extension of the heading law for thruster lag (docs/method.md §5.6)."""
 
     enabled: bool = False
     tau_c_s: float = num(default=0.175, gt=0.0, max=2.0, unit="s")  # err towards over-estimating
@@ -55,17 +58,17 @@ class ThrustLagConfig:
 
 @dataclass(frozen=True)
 class ControlConfig:
-    """Heading and surge control; defaults are METHOD 7's recommended set."""
+    """Heading and surge control; defaults are docs/method.md §7's recommended set."""
 
     k1: float = num(default=10.0, gt=0.0, unit="1/s")  # rate gain
     k2: float = num(default=25.0, gt=0.0, unit="1/s^2")  # angle gain
     k3: float = num(default=5.0, gt=0.0, unit="1/s")  # surge gain
-    accel_limit_mps2: float = num(default=0.5, gt=0.0, unit="m/s^2")  # a_max (METHOD 5.2)
+    accel_limit_mps2: float = num(default=0.5, gt=0.0, unit="m/s^2")  # a_max (docs/method.md §5.2)
     speed_ref_bandwidth: float = num(default=2.0, gt=0.0, unit="1/s")
     tau_d_s: float = num(default=0.1, gt=0.0, unit="s")  # dirty derivative for psi_d_ddot (4.5)
-    speed_envelope: bool = True  # METHOD 5.4-5, active only with a torque limit
+    speed_envelope: bool = True  # docs/method.md §5.4-5, active only with a torque limit
     # The envelope's measured yaw rate r is low-passed with this time constant before |r| is
-    # taken (0 = METHOD 5.4-5 literally, |r| as measured): see README "Deviations" for why.
+    # taken (0 = docs/method.md §5.4-5 literally, |r| as measured): see docs/method.md §8 for why.
     envelope_rate_filter_s: float = num(default=1.0, min=0.0, max=30.0, unit="s")
     max_speed_mps: float = num(default=12.0, gt=0.0, unit="m/s")
     reference_model: ReferenceModelConfig = field(default_factory=ReferenceModelConfig)
@@ -74,7 +77,7 @@ class ControlConfig:
 
 
 class TorqueBudget:
-    """Turn-rate and speed limits implied by the yaw-moment limit (METHOD 5.4-3 and 5.4-5).
+    """Turn-rate and speed limits implied by the yaw-moment limit (docs/method.md §5.4-3 and 5.4-5).
 
     |c(u)| is tabulated once: r_max(u) = min(r_cap, eta g_r T_r_max / |c(u)|), and u_feas(r) is the
     largest u with |c(u)| r <= eta g_r T_r_max, floored at 0.5 m/s.
@@ -131,7 +134,7 @@ def reference_model_rates(
     r_r: float,
     r_max: float,
 ) -> float:
-    """r_r_dot of the rate-limited heading reference model (METHOD 5.4-3)."""
+    """r_r_dot of the rate-limited heading reference model (docs/method.md §5.4-3)."""
     r_des = cfg.omega_p * wrap(psi_d - psi_r) + psi_d_dot
     r_des = min(max(r_des, -r_max), r_max)
     r_r_dot = cfg.omega_r * (r_des - r_r)
@@ -147,7 +150,7 @@ def heading_moment(
     psi: float,
     ref: HeadingReference,
 ) -> float:
-    """Unsaturated T_r of the corrected heading law (METHOD 5.1, paper eq. 31)."""
+    """Unsaturated T_r of the corrected heading law (docs/method.md §5.1, paper eq. 31)."""
     e_psi = wrap(psi - ref.psi_r_rad)
     e_r = r - ref.r_r_rad_s
     F_r = vessel.F_r(u, v_b, r)
@@ -165,7 +168,7 @@ def heading_moment_lag_extended(
     T_r_hat_nm: float,
     T_u_hat_n: float,
 ) -> float:
-    """Unsaturated T_r command of the thrust-lag extension (METHOD 5.6).
+    """Unsaturated T_r command of the thrust-lag extension (docs/method.md §5.6).
 
     e_psi obeys (s^2 + k1 s + k2)(s + p3) = 0 given a model T_r_hat of the actual moment.
     """
@@ -192,13 +195,14 @@ def surge_force(
     u_ref: float,
     u_ref_dot: float,
 ) -> float:
-    """Unsaturated T_u of the corrected surge law (METHOD 5.2, paper eq. 32)."""
+    """Unsaturated T_u of the corrected surge law (docs/method.md §5.2, paper eq. 32)."""
     F_u = vessel.F_u(u, v_b, r)
     return vessel.m11 / vessel.b11 * (-F_u + u_ref_dot - cfg.k3 * (u - u_ref))
 
 
 def speed_reference_rate(cfg: ControlConfig, u_cmd: float, u_ref: float) -> float:
-    """Rate-limited first-order approach of u_ref to u_cmd: |u_ref_dot| <= a_max (METHOD 5.2)."""
+    """Rate-limited first-order approach of u_ref to u_cmd: |u_ref_dot| <= a_max (docs/method.md
+    §5.2)."""
     rate = cfg.speed_ref_bandwidth * (u_cmd - u_ref)
     return min(max(rate, -cfg.accel_limit_mps2), cfg.accel_limit_mps2)
 
@@ -206,7 +210,7 @@ def speed_reference_rate(cfg: ControlConfig, u_cmd: float, u_ref: float) -> floa
 def speed_envelope(
     budget: TorqueBudget, u_cmd: float, heading_err_rad: float, r: float, r_r: float
 ) -> float:
-    """Slow down during large heading changes and while turning hard (METHOD 5.4-5)."""
+    """Slow down during large heading changes and while turning hard (docs/method.md §5.4-5)."""
     u = u_cmd * max(0.3, math.cos(abs(heading_err_rad)))
     return min(u, budget.u_feasible(max(abs(r), abs(r_r))))
 

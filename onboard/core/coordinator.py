@@ -3,7 +3,7 @@
 `Coordinator` is pure: the peer table, the slot and the law; time and navigation state come in
 as arguments. Its shell, `onboard.io.fleet_agent.FleetAgent`, drains and feeds the zenoh link.
 
-Which neighbours count (METHOD 6.3 and issue #4):
+Which neighbours count (docs/method.md §6.3 and issue #4):
 - a neighbour whose newest valid sample is older than `stale_after_s`, or whose liveliness
   token is gone, drops out of the law and comes back when it is live again;
 - a neighbour that says it is in a failsafe (FAILSAFE flag) or has finished the path is live
@@ -99,7 +99,7 @@ class Coordinator:
         return at
 
     def update(self, t_fleet_s: float, nav: NavState, u_d_mps: float) -> CoordinatorOutput:
-        """u_c for this tick from the neighbours that are live now (METHOD 6.2-6.3)."""
+        """u_c for this tick from the neighbours that are live now (docs/method.md §6.2-6.3)."""
         at = self.progress(nav)
         fresh = self.table.live_neighbours(t_fleet_s)
         usable = {
@@ -145,7 +145,8 @@ class Coordinator:
         self._live, self._split, self._fallback = live, split, fallback
 
     def sample(self, t_fleet_s: float, nav: NavState | None, flags: StatusFlags) -> PeerSample:
-        """This boat's state for its neighbours (METHOD 6.3 "Messages"); NaN-free by design."""
+        """This boat's state for its neighbours (docs/method.md §6.3 "Messages"); NaN-free by
+        design."""
         self._seq = (self._seq + 1) & 0xFFFFFFFF
         if nav is None:
             # No estimate yet (or lost): say so, with a position nobody may use.

@@ -1,4 +1,5 @@
-"""The navigation state the control laws need, at the pivot point (METHOD 2.3, 7 step 1, 7.1).
+"""The navigation state the control laws need, at the pivot point (docs/method.md §2.3, 7 step 1,
+7.1).
 
 The laws need the pivot-point position, heading, yaw rate, the RELATIVE velocities (u, v_b) and the
 pivot point's ground velocity. `nav_from_body_state` builds that from a full body-origin state and
@@ -40,10 +41,12 @@ def nav_from_body_state(
     current_x_mps: float,
     current_y_mps: float,
 ) -> NavState:
-    """Body-origin state (relative velocities) and current -> pivot-point NavState (METHOD 2.3)."""
+    """Body-origin state (relative velocities) and current -> pivot-point NavState (docs/method.md
+    §2.3)."""
     x_b, y_b, v_b = vessel.to_pivot(x_m, y_m, psi_rad, v_mps, r_rad_s)
     c, s = math.cos(psi_rad), math.sin(psi_rad)
-    # METHOD 2.4: x_b_dot = u cos psi - v_b sin psi + V_x,  y_b_dot = u sin psi + v_b cos psi + V_y.
+    # docs/method.md §2.4: x_b_dot = u cos psi - v_b sin psi + V_x,  y_b_dot = u sin psi + v_b cos
+    # psi + V_y.
     vg_x = u_mps * c - v_b * s + current_x_mps
     vg_y = u_mps * s + v_b * c + current_y_mps
     return NavState(

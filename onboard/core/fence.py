@@ -22,9 +22,9 @@ Layers, worst first (each named in the status and announced once on entry and on
   target replaces the path until the path's own prediction is clear again (with hysteresis);
 - `clear`: path following (or the formation) as usual.
 
-Station keeping for an under-actuated boat (METHOD 2): a ground velocity towards the target,
-v_d = k (target - p) capped at the return speed, needs the water velocity v_r = v_d - V_c; the
-heading is its direction and the surge its magnitude. At the target that is bow into the current
+Station keeping for an under-actuated boat (docs/method.md §2): a ground velocity towards the
+target, v_d = k (target - p) capped at the return speed, needs the water velocity v_r = v_d - V_c;
+the heading is its direction and the surge its magnitude. At the target that is bow into the current
 at the current's speed.
 """
 

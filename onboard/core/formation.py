@@ -1,16 +1,17 @@
-"""Formation: slots, the communication graph and the coordination speed law (METHOD 6). Pure.
+"""Formation: slots, the communication graph and the coordination speed law (docs/method.md §6).
+Pure.
 
 Every boat follows its own offset path p_p(w) + l_j n(w) about one common reference path and
 adjusts its relative-surge reference so that the slot-normalised along-track positions
-xi_j = s_j - a_j agree (METHOD 6.2):
+xi_j = s_j - a_j agree (docs/method.md §6.2):
 
     e_j  = sum_{i in N_j} (xi_j - xi_i)                  ([L xi]_j, unit edge weights)
     u_cj = u_d(t) - h (2/pi) atan(e_j / ell)             in (u_d - h, u_d + h)
 
 and on a curved reference each boat commands its own surge (1 - kappa(s_j) l_j) u_cj so that all
 slots advance at the same reference arc-length rate. Neighbours' s_i are extrapolated to the
-present with their rates (METHOD 6.3, "Messages"). Nothing here knows about Zenoh or clocks:
-neighbour states and the time come in as arguments.
+present with their rates (docs/method.md §6.3, "Messages"). Nothing here knows about Zenoh or
+clocks: neighbour states and the time come in as arguments.
 
 Slot bearing convention (a configuration item; the paper does not state one): a slot at
 distance L and bearing phi from the reference point, phi measured from the formation's heading,
@@ -30,7 +31,8 @@ from onboard.core.path import Path, errors, project
 from onboard.core.schema import num
 
 # Fraction of the path's minimum radius a lateral offset may use (|kappa l| <= this): beyond it
-# the inner slot's own path turns too tightly for the hull (METHOD 6.2, "Curved reference").
+# the inner slot's own path turns too tightly for the hull (docs/method.md §6.2, "Curved
+# reference").
 MAX_OFFSET_RADIUS_FRACTION = 0.8
 
 
@@ -66,10 +68,11 @@ class Slot:
 
 @dataclass(frozen=True)
 class CoordinationConfig:
-    """Gains of the speed law (METHOD 6.2) and when a neighbour drops out of it (6.3)."""
+    """Gains of the speed law (docs/method.md §6.2) and when a neighbour drops out of it (6.3)."""
 
     h_mps: float = num(default=1.0, gt=0.0, max=10.0, unit="m/s")  # largest speed correction
-    ell_m: float = num(default=5.0, gt=0.0, max=1000.0, unit="m")  # METHOD 6.2 recommends 5 m
+    # docs/method.md §6.2 recommends 5 m
+    ell_m: float = num(default=5.0, gt=0.0, max=1000.0, unit="m")
     stale_after_s: float = num(default=2.0, gt=0.0, max=60.0, unit="s")
     curvature_scaling: bool = True
     extrapolate: bool = True  # s_i + s_i_dot (t - t_stamp)
@@ -99,7 +102,7 @@ class FormationSpec:
 
 
 def resolve_slot(spec: SlotSpec, bearing_positive: Literal["starboard", "port"]) -> Slot:
-    """METHOD 6.1: a = L cos(phi), l = L sin(phi), phi positive to starboard (NED)."""
+    """docs/method.md §6.1: a = L cos(phi), l = L sin(phi), phi positive to starboard (NED)."""
     if spec.along_m is not None and spec.lateral_m is not None:
         return Slot(spec.along_m, spec.lateral_m)
     assert spec.distance_m is not None and spec.bearing_deg is not None
@@ -108,7 +111,7 @@ def resolve_slot(spec: SlotSpec, bearing_positive: Literal["starboard", "port"])
 
 
 def parse_graph(edges: Iterable[str], boats: frozenset[str]) -> dict[str, frozenset[str]]:
-    """Edge list -> for each boat, the boats it listens to (row j of A, METHOD 6.3)."""
+    """Edge list -> for each boat, the boats it listens to (row j of A, docs/method.md §6.3)."""
     listens: dict[str, set[str]] = {b: set() for b in boats}
     for edge in edges:
         text = edge.replace(" ", "")
@@ -146,14 +149,15 @@ def reachable_from(
 
 
 def has_spanning_tree(listens: Mapping[str, frozenset[str]], live: frozenset[str]) -> bool:
-    """Paper Theorem 1's condition on the live subgraph: some boat is heard by all (METHOD 6.3)."""
+    """Paper Theorem 1's condition on the live subgraph: some boat is heard by all (docs/method.md
+    §6.3)."""
     if len(live) <= 1:
         return True
     return any(reachable_from(root, listens, live) >= live for root in live)
 
 
 def laplacian(listens: Mapping[str, frozenset[str]], order: list[str]) -> list[list[float]]:
-    """L = diag(row sums of A) - A with unit weights (METHOD 6.3); rows in `order`."""
+    """L = diag(row sums of A) - A with unit weights (docs/method.md §6.3); rows in `order`."""
     index = {b: k for k, b in enumerate(order)}
     lap = [[0.0] * len(order) for _ in order]
     for j in order:
@@ -164,17 +168,18 @@ def laplacian(listens: Mapping[str, frozenset[str]], order: list[str]) -> list[l
 
 
 def coordination_error_m(xi_self_m: float, xi_neighbours_m: Iterable[float]) -> float:
-    """e_j = sum_i (xi_j - xi_i) (METHOD 6.2)."""
+    """e_j = sum_i (xi_j - xi_i) (docs/method.md §6.2)."""
     return sum(xi_self_m - xi for xi in xi_neighbours_m)
 
 
 def coordinated_speed_mps(u_d_mps: float, e_m: float, cfg: CoordinationConfig) -> float:
-    """u_cj = u_d - h (2/pi) atan(e_j / ell) (METHOD 6.2, paper eq. 36 corrected)."""
+    """u_cj = u_d - h (2/pi) atan(e_j / ell) (docs/method.md §6.2, paper eq. 36 corrected)."""
     return u_d_mps - cfg.h_mps * (2.0 / math.pi) * math.atan(e_m / cfg.ell_m)
 
 
 def check_offsets_feasible(path: Path, slots: Mapping[str, Slot]) -> list[str]:
-    """Every lateral offset must satisfy |kappa l| <= MAX_OFFSET_RADIUS_FRACTION (METHOD 6.2).
+    """Every lateral offset must satisfy |kappa l| <= MAX_OFFSET_RADIUS_FRACTION (docs/method.md
+    §6.2).
 
     Returns one line per infeasible slot (empty when all are feasible).
     """
@@ -203,7 +208,8 @@ class AlongTrack:
 def along_track(
     reference: Path, x_m: float, y_m: float, vg_x_mps: float, vg_y_mps: float, w_guess: float
 ) -> AlongTrack:
-    """Project a position onto the reference path (METHOD 6.1: s_j in reference arc length).
+    """Project a position onto the reference path (docs/method.md §6.1: s_j in reference arc
+    length).
 
     s_dot is the ground velocity along the tangent, scaled from the boat's offset line to the
     reference line: on a curve a boat at lateral distance d covers (1 - kappa d) times the arc.

@@ -1,4 +1,5 @@
-"""WGS-84 geodetic <-> local NED about a datum (DESIGN 2: `geo`; METHOD 1: NED, x north, y east).
+"""WGS-84 geodetic <-> local NED about a datum (docs/design.md §2: `geo`; docs/method.md §1: NED, x
+north, y east).
 
 The control laws, the estimator and the fence work in a flat local frame in metres; GNSS gives
 latitude and longitude. `LocalFrame` maps between the two about a fixed datum (lat0, lon0, h0)

@@ -1,6 +1,6 @@
-"""Adaptive-lookahead integral line-of-sight guidance (METHOD 4), with its baselines.
+"""Adaptive-lookahead integral line-of-sight guidance (docs/method.md §4), with its baselines.
 
-One configuration covers the four laws the project compares (METHOD 4.4):
+One configuration covers the four laws the project compares (docs/method.md §4.4):
 - plain LOS: fixed lookahead (delta_chi_m = 0), gamma = 0;
 - the paper's Algorithm 1: fixed lookahead 8 m, gamma 0.005, no anti-windup;
 - the paper's Algorithm 2: adaptive lookahead (paper eq. 30 with |y_e|), gamma 0.0009;
@@ -26,33 +26,38 @@ from onboard.core.vessel import VesselModel
 
 @dataclass(frozen=True)
 class GuidanceConfig:
-    """Guidance parameters; defaults are METHOD 7's recommended single-boat set."""
+    """Guidance parameters; defaults are docs/method.md §7's recommended single-boat set."""
 
     delta_min_m: float = num(default=6.0, gt=0.0, unit="m")
     delta_chi_m: float = num(default=8.0, min=0.0, unit="m")  # 0: fixed lookahead delta_min_m
     sigma: float = num(default=3.0, min=0.0, unit="1/sqrt(m)")
-    # y0 of the smooth rho = (y^2 + y0^2)^(1/4) - y0^(1/2) (METHOD 4.1); 0 = the paper's |y|^(1/2).
+    # y0 of the smooth rho = (y^2 + y0^2)^(1/4) - y0^(1/2) (docs/method.md §4.1); 0 = the paper's
+    # |y|^(1/2).
     rho_smoothing_m: float = num(default=0.0, min=0.0, unit="m")
     gamma: float = num(default=0.002, min=0.0, unit="1/m^2")  # adaptation gain; 0 = no integral
-    anti_windup: bool = True  # projection and gating (METHOD 4.3)
+    anti_windup: bool = True  # projection and gating (docs/method.md §4.3)
     beta_max_rad: float = num(default=0.25, gt=0.0, max=1.5, unit="rad")
     y_gate_m: float = num(default=10.0, gt=0.0, unit="m")
     freeze_when_torque_saturated: bool = True
-    # beta_ff of METHOD 4.2. `measured`: the (filtered) measured sideslip. `model`: the sideslip
-    # the zero dynamics v_b_dot = X(u) r + Y v_b would build up if the boat turned exactly at the
-    # path's own rate gamma_p_dot (no feedback from the boat's motion): see README "Deviations".
+    # beta_ff of docs/method.md §4.2. `measured`: the (filtered) measured sideslip. `model`: the
+    # sideslip the zero dynamics v_b_dot = X(u) r + Y v_b would build up if the boat turned exactly
+    # at the path's own rate gamma_p_dot (no feedback from the boat's motion): see docs/method.md
+    # §8.
     sideslip_feedforward: Literal["measured", "model", "off"] = "model"
     # Low-pass time constant on the measured sideslip before it is fed forward. The raw feed-forward
     # closes a fast loop psi -> v_b -> psi_d of gain about -X(u)/u (0.76 at 3 m/s) that limit-cycles
-    # under model mismatch; see README "Deviations from METHOD.md". 0 = unfiltered.
+    # under model mismatch; see docs/method.md §8. 0 = unfiltered.
     sideslip_filter_s: float = num(default=1.0, min=0.0, max=30.0, unit="s")
-    # Include beta_ff_dot in psi_d_dot (METHOD 4.5). With `measured` and no filter this is
-    # METHOD's literal form, which limit-cycles with the recommended gains (README "Deviations").
+    # Include beta_ff_dot in psi_d_dot (docs/method.md §4.5). With `measured` and no filter this is
+    # docs/method.md's literal form, which limit-cycles with the recommended gains (docs/method.md
+    # §8).
     sideslip_rate_feedforward: bool = True
     adaptation_speed: Literal["relative", "ground"] = "relative"
-    k_s: float = num(default=1.0, min=0.0, unit="1/s")  # path-parameter update gain (METHOD 3.2)
-    psi_d_dot: Literal["analytic", "none"] = "analytic"  # METHOD 4.5
-    # Lookahead floor from the turning ability (METHOD 5.4-4); used when a torque limit is set.
+    # path-parameter update gain (docs/method.md §3.2)
+    k_s: float = num(default=1.0, min=0.0, unit="1/s")
+    psi_d_dot: Literal["analytic", "none"] = "analytic"  # docs/method.md §4.5
+    # Lookahead floor from the turning ability (docs/method.md §5.4-4); used when a torque limit is
+    # set.
     lookahead_floor: bool = True
     d_turn: float = num(default=1.0, gt=0.0)
 
@@ -72,7 +77,8 @@ class GuidanceOutput:
 
 
 def lookahead(cfg: GuidanceConfig, y_e_m: float) -> tuple[float, float]:
-    """Delta(y_e) of paper eq. (30) as corrected in METHOD 4.1, and h'(y) = d(y/Delta)/dy (4.5)."""
+    """Delta(y_e) of paper eq. (30) as corrected in docs/method.md §4.1, and h'(y) = d(y/Delta)/dy
+    (4.5)."""
     if cfg.delta_chi_m == 0.0 or cfg.sigma == 0.0:
         delta = cfg.delta_min_m + cfg.delta_chi_m
         return delta, 1.0 / delta
@@ -103,7 +109,7 @@ def guide(
     torque_saturated: bool,
     v_b_ff_mps: float,
 ) -> GuidanceOutput:
-    """One guidance evaluation at path parameter w (METHOD 7, steps 2-3).
+    """One guidance evaluation at path parameter w (docs/method.md §7, steps 2-3).
 
     v_b_ff_mps is the feed-forward sideslip state (model or filtered measurement); its rate is
     returned for the caller to integrate.
@@ -113,7 +119,8 @@ def guide(
     c, s = math.cos(f.gamma_p_rad), math.sin(f.gamma_p_rad)
     v_t = nav.vg_x_mps * c + nav.vg_y_mps * s
     v_n = -nav.vg_x_mps * s + nav.vg_y_mps * c
-    # METHOD 3.2: w_dot = (v_g.t + k_s x_e)/|p'|, which keeps x_e -> 0 (replaces paper's U/|p'|).
+    # docs/method.md §3.2: w_dot = (v_g.t + k_s x_e)/|p'|, which keeps x_e -> 0 (replaces paper's
+    # U/|p'|).
     w_dot = (v_t + cfg.k_s * x_e) / f.ds_dw
     gamma_p_dot = f.kappa_per_m * f.ds_dw * w_dot
     y_e_dot = v_n - gamma_p_dot * x_e
@@ -122,13 +129,15 @@ def guide(
     gain_scale = 1.0
     U_rel = math.hypot(nav.u_mps, nav.v_b_mps)
     if cfg.lookahead_floor and r_max_rad_s is not None and r_max_rad_s > 0.0:
-        # METHOD 5.4-4: turn radius, or the near-path LOS rate demand U |y_e| / Delta^2 <= r_max.
+        # docs/method.md §5.4-4: turn radius, or the near-path LOS rate demand U |y_e| / Delta^2 <=
+        # r_max.
         U_g = math.hypot(nav.vg_x_mps, nav.vg_y_mps)
         radius = U_g / r_max_rad_s
         near = math.sqrt(U_g * abs(y_e) / r_max_rad_s)
         floor = cfg.d_turn * min(radius, near)
         if floor > delta:
-            gain_scale = (delta / floor) ** 2  # keep the adaptation's damping (METHOD 5.4-4)
+            # keep the adaptation's damping (docs/method.md §5.4-4)
+            gain_scale = (delta / floor) ** 2
             delta = floor
             h_prime = 1.0 / delta if radius <= near else 0.5 / delta
 
@@ -139,12 +148,12 @@ def guide(
         u_ff = max(nav.u_mps, 0.5)
         v_ff = v_b_ff_mps
         if cfg.sideslip_feedforward == "model":
-            # The zero dynamics (METHOD 2.4) driven by the path's turn rate instead of r.
+            # The zero dynamics (docs/method.md §2.4) driven by the path's turn rate instead of r.
             v_b_ff_dot = vessel.X(u_ff) * gamma_p_dot + vessel.Y(u_ff) * v_ff
         elif cfg.sideslip_filter_s > 0.0:
             v_b_ff_dot = (nav.v_b_mps - v_ff) / cfg.sideslip_filter_s
         else:
-            # METHOD 4.2 / 4.5 literally: the measured sideslip and its model rate.
+            # docs/method.md §4.2 / 4.5 literally: the measured sideslip and its model rate.
             v_ff = nav.v_b_mps
             v_b_ff_dot = vessel.v_b_dot(nav.u_mps, nav.v_b_mps, nav.r_rad_s)
         beta_ff = math.atan2(v_ff, u_ff)
@@ -154,7 +163,7 @@ def guide(
     beta_hat_dot = 0.0
     if cfg.gamma > 0.0:
         U = U_rel if cfg.adaptation_speed == "relative" else math.hypot(nav.vg_x_mps, nav.vg_y_mps)
-        # Paper eq. (29) with METHOD 4.3's corrections.
+        # Paper eq. (29) with docs/method.md §4.3's corrections.
         beta_hat_dot = (
             gain_scale
             * cfg.gamma
@@ -174,7 +183,7 @@ def guide(
             beta_hat_dot = 0.0
 
     e = y_e / delta + beta_hat
-    # METHOD 4.2: psi_d = gamma_p - beta_ff - atan(y_e/Delta + beta_hat).
+    # docs/method.md §4.2: psi_d = gamma_p - beta_ff - atan(y_e/Delta + beta_hat).
     psi_d = wrap(f.gamma_p_rad - beta_ff - math.atan(e))
     psi_d_dot = 0.0
     if cfg.psi_d_dot == "analytic":

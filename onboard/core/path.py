@@ -1,10 +1,11 @@
-"""Paths for guidance: straight lines, C2 splines through waypoints, and lateral offsets (METHOD 3).
+"""Paths for guidance: straight lines, C2 splines through waypoints, and lateral offsets
+(docs/method.md §3).
 
 A path is p_p(w) with parameter w in [w_start, w_end]. Guidance needs, at a given w, the point, the
-tangent angle gamma_p = atan2(y', x') (METHOD 3.1; not arctan(y'/x')), the curvature kappa and the
-parameter speed |p'| = ds/dw. Every path is extended by its tangent lines before w_start and after
-w_end, so a boat that starts behind the start or runs past the end is still guided (the spline is
-never extrapolated as a cubic).
+tangent angle gamma_p = atan2(y', x') (docs/method.md §3.1; not arctan(y'/x')), the curvature kappa
+and the parameter speed |p'| = ds/dw. Every path is extended by its tangent lines before w_start and
+after w_end, so a boat that starts behind the start or runs past the end is still guided (the spline
+is never extrapolated as a cubic).
 
 Frames: any right-handed horizontal frame (x, y); in NED x is north and y east, so gamma_p is the
 compass course of the path and the normal n = [-sin gamma_p, cos gamma_p] points to starboard.
@@ -22,7 +23,7 @@ import numpy as np
 
 @dataclass(frozen=True, slots=True)
 class PathFrame:
-    """Path quantities at one parameter value (METHOD 3.1)."""
+    """Path quantities at one parameter value (docs/method.md §3.1)."""
 
     x_m: float
     y_m: float
@@ -53,7 +54,8 @@ class Path(Protocol):
 
 
 def errors(frame: PathFrame, x_m: float, y_m: float) -> tuple[float, float]:
-    """Along-track and cross-track errors (x_e, y_e) of a point (METHOD 3.2, paper eq. 19)."""
+    """Along-track and cross-track errors (x_e, y_e) of a point (docs/method.md §3.2, paper eq.
+    19)."""
     c, s = math.cos(frame.gamma_p_rad), math.sin(frame.gamma_p_rad)
     dx, dy = x_m - frame.x_m, y_m - frame.y_m
     return dx * c + dy * s, -dx * s + dy * c
@@ -79,7 +81,7 @@ def project(path: Path, x_m: float, y_m: float, w_guess: float, iterations: int 
 
 
 class StraightPath:
-    """p_p(w) = p0 + w t with w arc length in [0, length] (METHOD 3.1)."""
+    """p_p(w) = p0 + w t with w arc length in [0, length] (docs/method.md §3.1)."""
 
     def __init__(self, start: tuple[float, float], end: tuple[float, float]) -> None:
         dx, dy = end[0] - start[0], end[1] - start[1]
@@ -110,7 +112,7 @@ class StraightPath:
         )
 
     def nearest(self, x_m: float, y_m: float) -> float:
-        # Closed form on a line (METHOD 3.2, "Initialisation").
+        # Closed form on a line (docs/method.md §3.2, "Initialisation").
         return (x_m - self.start[0]) * self._c + (y_m - self.start[1]) * self._s
 
     def arc_length(self, w: float) -> float:
@@ -157,7 +159,8 @@ def _not_a_knot_coefficients(knots: np.ndarray, values: np.ndarray) -> np.ndarra
 
 
 class SplinePath:
-    """C2 parametric cubic spline through waypoints, chord-length parameter (METHOD 3.1 [choice]).
+    """C2 parametric cubic spline through waypoints, chord-length parameter (docs/method.md §3.1
+    [choice]).
 
     Not-a-knot ends, as scipy's CubicSpline; the parameter is cumulative chord length, not arc
     length, so every formula divides by |p'|. Arc length is tabulated for formation bookkeeping.
@@ -177,8 +180,10 @@ class SplinePath:
         self._knots: list[float] = [float(k) for k in knots]
         cx = _not_a_knot_coefficients(knots, pts[:, 0])
         cy = _not_a_knot_coefficients(knots, pts[:, 1])
-        self._cx: list[tuple[float, float, float, float]] = [tuple(map(float, c)) for c in cx]  # type: ignore[misc]
-        self._cy: list[tuple[float, float, float, float]] = [tuple(map(float, c)) for c in cy]  # type: ignore[misc]
+        # type: ignore[misc]
+        self._cx: list[tuple[float, float, float, float]] = [tuple(map(float, c)) for c in cx]
+        # type: ignore[misc]
+        self._cy: list[tuple[float, float, float, float]] = [tuple(map(float, c)) for c in cy]
         # Dense table of parameter -> (arc length, position) for arc length and nearest point.
         w_tab = np.linspace(0.0, knots[-1], self._SAMPLES_PER_SEGMENT * (len(knots) - 1) + 1)
         frames = [self._inside(float(w)) for w in w_tab]
@@ -246,7 +251,7 @@ class SplinePath:
         x2 = 2.0 * cx + 6.0 * s * dx
         y2 = 2.0 * cy + 6.0 * s * dy
         speed = math.hypot(x1, y1)
-        # METHOD 3.1: gamma_p = atan2(y', x'), kappa = (x' y'' - y' x'') / |p'|^3.
+        # docs/method.md §3.1: gamma_p = atan2(y', x'), kappa = (x' y'' - y' x'') / |p'|^3.
         return PathFrame(x, y, math.atan2(y1, x1), (x1 * y2 - y1 * x2) / speed**3, speed)
 
     def frame(self, w: float) -> PathFrame:
@@ -257,7 +262,7 @@ class SplinePath:
         return self._inside(w)
 
     def nearest(self, x_m: float, y_m: float) -> float:
-        """Global nearest point (METHOD 3.2 "Initialisation"), refined by Newton steps."""
+        """Global nearest point (docs/method.md §3.2 "Initialisation"), refined by Newton steps."""
         d2 = (self._x_tab - x_m) ** 2 + (self._y_tab - y_m) ** 2
         # Newton steps through frame() continue onto the tangent extensions, so a point behind
         # the start or past the end lands there from the nearest end sample.
@@ -289,7 +294,7 @@ def _tangent_extension(anchor: PathFrame, dw: float) -> PathFrame:
 
 
 class OffsetPath:
-    """p_l(w) = p_p(w) + l n(w): a formation slot's path (METHOD 3.1, "Offset path").
+    """p_l(w) = p_p(w) + l n(w): a formation slot's path (docs/method.md §3.1, "Offset path").
 
     Same tangent; |p_l'| = |p'| (1 - l kappa); curvature kappa / (1 - l kappa). Valid while
     |l kappa| < 1 everywhere, which the constructor checks.
@@ -332,7 +337,8 @@ class OffsetPath:
         return project(self, x_m, y_m, self.base.nearest(x_m, y_m), iterations=8)
 
     def arc_length(self, w: float) -> float:
-        # Formation bookkeeping measures along-track progress on the reference path (METHOD 6.1).
+        # Formation bookkeeping measures along-track progress on the reference path (docs/method.md
+        # §6.1).
         return self.base.arc_length(w)
 
     def sample(self, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""The boat-to-boat state message: a versioned, compact binary format (DESIGN.md section 4).
+"""The boat-to-boat state message: a versioned, compact binary format (docs/design.md §4).
 
 Zenoh carries bytes; versioning and validation are ours. Every boat publishes one `PeerSample`
 per publish period; a receiver decodes it with `decode`, which never raises for any input and

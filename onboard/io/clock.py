@@ -1,8 +1,8 @@
-"""Where the loop's time comes from (DESIGN.md section 5).
+"""Where the loop's time comes from (docs/design.md §5).
 
 - At sea: `MonotonicClock`. Loop time is the monotonic clock; fleet time (timestamps that leave
   the boat) is the system's UTC, which the companion computer disciplines from GNSS (chrony with
-  the flight controller's GPS time or a PPS line; see README "Deployment").
+  the flight controller's GPS time or a PPS line; see docs/deployment.md "Time").
 - On the bench: `SharedClock`. The emulator owns simulated time and publishes it in a small
   memory-mapped file of its own (not over the MAVLink link: when the link is cut, time must go on,
   or no link-loss watchdog could ever fire). Loop time and fleet time are both that clock.
@@ -50,7 +50,8 @@ class Clock(Protocol):
         ...
 
     def speed_factor(self) -> float:
-        """Loop seconds per wall second: 1 at sea; the rig's factor on the bench (DESIGN 5)."""
+        """Loop seconds per wall second: 1 at sea; the rig's factor on the bench (docs/design.md
+        §5)."""
         ...
 
 

@@ -55,7 +55,7 @@ def _default_rates() -> Mapping[str, float]:
             "GLOBAL_POSITION_INT": 10.0,
             # Twice the 20 Hz loop: one lost frame still leaves a gyro sample in the tick. At
             # 20 Hz a lossy link (1 % byte errors lose a third of these 40-byte frames) left
-            # gyro gaps the yaw-unstable hull turned into heading oscillations (README).
+            # gyro gaps the yaw-unstable hull turned into heading oscillations (docs/method.md §8).
             "ATTITUDE": 40.0,
             "GPS_RAW_INT": 5.0,
             "SYS_STATUS": 1.0,
@@ -93,7 +93,7 @@ class LinkConfig:
     rate_request_retry_s: float = 0.5
     # Rover enters HOLD on a GCS failsafe (our heartbeat stopped: we died or the link did) and
     # stays there. When HOLD began while we were not in control, ask for MANUAL back; a HOLD an
-    # operator chose while we were in control is respected (README "Flight-controller modes").
+    # operator chose while we were in control is respected (docs/design.md §3.4).
     resume_manual_from_hold: bool = True
     max_messages_per_poll: int = 1000
     reconnect_interval_s: float = 1.0

@@ -1,4 +1,4 @@
-"""The boat-to-boat fleet link: which peer states the control law may use (DESIGN.md section 4).
+"""The boat-to-boat fleet link: which peer states the control law may use (docs/design.md §4).
 
 `FleetLink` is the Zenoh adapter in front of the pure `onboard.core.peer_table.PeerTable`.
 Zenoh's callbacks only copy (key, bytes) into bounded queues; `take()` hands them to the loop
@@ -14,7 +14,7 @@ A boat subscribes to `{prefix}/{fleet}/*/state` (remote origin only: its own put
 back) and to the liveliness of `{prefix}/{fleet}/*/alive` with history, so tokens that existed
 before it started are reported too. The boat id in a sample must equal the key's boat chunk
 ("wrong-boat"): with an access-control rule binding `{prefix}/{fleet}/{boat}/**` to that boat's
-certificate (mTLS, see DESIGN.md), this is what stops one boat speaking for another.
+certificate (mTLS, see docs/design.md), this is what stops one boat speaking for another.
 
 Wall time: Zenoh's lease and reconnect period run on wall time while fleet time on the bench runs
 `wall_time_scale` times faster, so both are divided by the scale, with floors (`LEASE_FLOOR_S`,
@@ -103,7 +103,7 @@ def build_zenoh_config(cfg: ZenohConfig, wall_time_scale: float = 1.0) -> zenoh.
         },
         "scouting/multicast/enabled": cfg.multicast_scouting,
         "scouting/gossip/enabled": cfg.gossip,
-        # One link per pair of peers, not two (DESIGN.md section 4).
+        # One link per pair of peers, not two (docs/design.md §4).
         "scouting/gossip/autoconnect_strategy": {
             "peer": {"to_router": "always", "to_peer": "greater-zid"}
         },
