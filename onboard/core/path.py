@@ -180,10 +180,8 @@ class SplinePath:
         self._knots: list[float] = [float(k) for k in knots]
         cx = _not_a_knot_coefficients(knots, pts[:, 0])
         cy = _not_a_knot_coefficients(knots, pts[:, 1])
-        # type: ignore[misc]
-        self._cx: list[tuple[float, float, float, float]] = [tuple(map(float, c)) for c in cx]
-        # type: ignore[misc]
-        self._cy: list[tuple[float, float, float, float]] = [tuple(map(float, c)) for c in cy]
+        self._cx: list[tuple[float, float, float, float]] = [tuple(map(float, c)) for c in cx]  # type: ignore[misc]
+        self._cy: list[tuple[float, float, float, float]] = [tuple(map(float, c)) for c in cy]  # type: ignore[misc]
         # Dense table of parameter -> (arc length, position) for arc length and nearest point.
         w_tab = np.linspace(0.0, knots[-1], self._SAMPLES_PER_SEGMENT * (len(knots) - 1) + 1)
         frames = [self._inside(float(w)) for w in w_tab]
