@@ -76,6 +76,8 @@ STAND_ON_PENALTY = 2.0  # per safe distance lost against a boat that gives way t
 FENCE_SAMPLES = (1.0 / 3.0, 2.0 / 3.0, 1.0)
 # Candidates checked against the other nearby boats at once, best first (§5).
 VETO_CHUNK = 12
+# Best effort ranks clearances in steps of this, so that a slower candidate wins a near tie.
+BEST_EFFORT_STEP_M = 0.1
 _EPS = 1e-9
 
 
@@ -318,9 +320,11 @@ def _cpa_two_segment(
     """CPA and side of each candidate (rows) against each boat (columns) (§2).
 
     p: the boats' positions relative to ours (J,); w0: their velocities relative to our present
-    one (J,), held until tau (K, 1); w1: relative to each candidate's velocity (K, J) after.
+    one (J,), held until tau (K, 1, clipped to the horizon); w1: relative to each candidate's
+    velocity (K, J) after.
     The side is the sign of the bearing rate on the segment holding the CPA (§4).
     """
+    tau_s = np.minimum(tau_s, horizon_s)
     w0c = w0.conjugate()
     t0 = -(p * w0c).real / np.maximum((w0 * w0c).real, 1e-12)
     t0 = np.minimum(np.maximum(t0, 0.0), tau_s)
@@ -825,7 +829,7 @@ class SeparationLayer:
         # velocity ends where a switch at its midpoint would (§2).
         turn = np.abs(np.mod(wrap(chi_ref - nav.psi_rad) + d_k + math.pi, 2.0 * math.pi) - math.pi)
         tau = 0.5 * (turn / r_turn + np.abs(s_k - max(nav.u_mps, 0.0)) / accel)
-        tau = np.minimum(tau, horizon)[:, None]
+        tau = tau[:, None]
         if self._plan is not None:
             cost += STICKINESS * (
                 np.abs(d_k - self._plan.course_offset_rad) / cfg.max_heading_offset_rad
@@ -877,13 +881,15 @@ class SeparationLayer:
         if stand_on.any():
             lost = np.maximum(cc0 - cc, 0.0) * np.where(stand_on, STAND_ON_PENALTY / r_a, 0.0)
             cost += np.add.reduce(lost, axis=1)
+        # Every candidate that clears everything, cheapest first; then the rest, best effort
+        # (the fence may refuse the first ones).
         ok = margin >= 0.0
+        rest = self._best_effort(margin, f_k, cost)
         if ok.any():
             idx = np.flatnonzero(ok)
-            order = idx[np.argsort(cost[idx], kind="stable")]
+            order = np.concatenate((idx[np.argsort(cost[idx], kind="stable")], rest[~ok[rest]]))
         else:
-            # Best effort: the largest worst-case clearance, cheapest first among equals.
-            order = np.lexsort((cost, -margin))
+            order = rest
 
         # The veto: create no new conflict with a boat we have no encounter with, and make no
         # such near miss worse (§5).
@@ -906,10 +912,20 @@ class SeparationLayer:
                 if len(passed) == 0:
                     # Nothing satisfies both: the worst clearance of either decides.
                     margin = np.minimum(margin, np.where(spoil >= 0.0, np.inf, spoil))
-                    passed = np.lexsort((cost, -margin))
+                    passed = self._best_effort(margin, f_k, cost)
             order = passed if len(passed) else order
         k = self._first_inside_fence(order, inp, d_k, v_c, tau[:, 0], horizon, null)
         return _Plan(float(d_k[k]), float(s_k[k]))
+
+    @staticmethod
+    def _best_effort(margin: FloatArray, f_k: FloatArray, cost: FloatArray) -> npt.NDArray[np.intp]:
+        """Candidates when none clears everything: the largest worst-case clearance first (to
+        BEST_EFFORT_STEP_M), then the slowest (more time for the others, less way on: Rule
+        8(e)), then the cheapest (§5). The null is candidate 0."""
+        steps = np.floor(np.maximum(margin, -1e6) / BEST_EFFORT_STEP_M)
+        # Never above the null (doing nothing) with a worse clearance than it has.
+        steps = np.where(margin < margin[0], np.minimum(steps, steps[0] - 1.0), steps)
+        return np.lexsort((cost, f_k, -steps))
 
     def _first_inside_fence(
         self,
@@ -929,7 +945,7 @@ class SeparationLayer:
         sd = fence.signed_distance
 
         def worst_sd(k: int) -> float:
-            t0 = float(tau[k])
+            t0 = min(float(tau[k]), horizon)
             x0 = nav.x_m + nav.vg_x_mps * t0
             y0 = nav.y_m + nav.vg_y_mps * t0
             v = complex(v_c[k])
