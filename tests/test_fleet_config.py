@@ -143,3 +143,58 @@ def test_slot_check_follows_the_configured_separation(tmp_path: Path) -> None:
 
     assert load_ship(_write(tmp_path, fleet_mutate=metres)).fleet is not None
     assert load_ship(_write(tmp_path, fleet_mutate=off)).fleet is not None
+
+
+def _free_fleet(tmp_path: Path, ship_path: Any = "own", fleet_extra: Any = None) -> Path:
+    """A fleet without a formation: two boats on their own crossing paths."""
+    fleet: dict[str, Any] = {
+        "fleet_id": "cross",
+        "datum": {"lat0_deg": 35.7, "lon0_deg": 120.1},
+        "mission": {"speed_mps": 2.0},
+        "boats": ["usv1", "usv2"],
+        **(fleet_extra or {}),
+    }
+    (tmp_path / "fleet.yaml").write_text(yaml.safe_dump(fleet))
+    ship: dict[str, Any] = yaml.safe_load((CONFIG / "ship2.yaml").read_text())
+    ship["vessel"] = str(CONFIG / "vessels" / "paper-model.yaml")
+    ship["fleet"]["file"] = "fleet.yaml"
+    if ship_path == "own":
+        ship["path"] = {"waypoints": [[-100, 0], [100, 0]]}
+        ship["mission"] = {"speed_mps": 3.0}
+    path = tmp_path / "ship.yaml"
+    path.write_text(yaml.safe_dump(ship))
+    return path
+
+
+def test_a_fleet_without_formation_gives_each_boat_its_own_path(tmp_path: Path) -> None:
+    ship = load_ship(_free_fleet(tmp_path))
+    assert ship.fleet is not None and ship.fleet.slot is None
+    assert ship.fleet.neighbours == frozenset()
+    assert ship.fleet.config.members == frozenset({"usv1", "usv2"})
+    assert ship.path.waypoints == ((-100.0, 0.0), (100.0, 0.0))
+    assert ship.mission.speed_mps == 3.0  # its own mission
+    text = "\n".join(check_report(ship))
+    assert "2 boats, no formation" in text and "separation  safe distance 3.14 m" in text
+
+
+@pytest.mark.parametrize(
+    ("ship_path", "fleet_extra", "key", "reason"),
+    [
+        (None, None, "path", "missing"),
+        ("own", {"boats": ["usv1", "usv3"]}, "boats", "not one of them"),
+        ("own", {"boats": []}, "boats", "name the fleet's boats"),
+    ],
+)
+def test_fleet_without_formation_errors(
+    tmp_path: Path, ship_path: Any, fleet_extra: Any, key: str, reason: str
+) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_ship(_free_fleet(tmp_path, ship_path, fleet_extra))
+    assert key in str(err.value) and reason in str(err.value)
+
+
+def test_a_formation_boat_may_not_give_its_own_path(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="a formation boat takes path from its fleet file"):
+        load_ship(
+            _write(tmp_path, ship_mutate=lambda s: s.update(path={"waypoints": [[0, 0], [1, 1]]}))
+        )

@@ -62,23 +62,33 @@ def _fleet_lines(ship: ResolvedShip) -> list[str]:
     if fleet is None:
         return []
     spec = fleet.config.formation
-    co = spec.coordination
-    slot = fleet.slot
     offset = ship.own_path()
     fx, fy = offset.sample(2)
     z = fleet.zenoh
-    return [
-        f"fleet       {fleet.config.fleet_id} ({fleet.source}), {len(spec.slots)} boats, "
-        f"graph {', '.join(spec.graph) or 'none'}",
-        f"slot        along {slot.along_m:+.2f} m, lateral {slot.lateral_m:+.2f} m "
-        f"(+ = starboard; bearings positive to {spec.bearing_positive})",
-        f"offset path ({fx[0]:.1f}, {fy[0]:.1f}) -> ({fx[-1]:.1f}, {fy[-1]:.1f}) m, "
-        f"min radius {offset.min_radius_m:.1f} m",
-        f"neighbours  {', '.join(sorted(fleet.neighbours)) or 'none (u_c = u_d)'}",
-        f"speed law   h {co.h_mps:g} m/s, ell {co.ell_m:g} m, stale after {co.stale_after_s:g} s",
+    sep = fleet.config.separation
+    lines = [
+        f"fleet       {fleet.config.fleet_id} ({fleet.source}), {len(fleet.config.members)} boats"
+        + (f", graph {', '.join(spec.graph) or 'none'}" if spec is not None else ", no formation"),
+    ]
+    if spec is not None and fleet.slot is not None:
+        co = spec.coordination
+        slot = fleet.slot
+        lines += [
+            f"slot        along {slot.along_m:+.2f} m, lateral {slot.lateral_m:+.2f} m "
+            f"(+ = starboard; bearings positive to {spec.bearing_positive})",
+            f"offset path ({fx[0]:.1f}, {fy[0]:.1f}) -> ({fx[-1]:.1f}, {fy[-1]:.1f}) m, "
+            f"min radius {offset.min_radius_m:.1f} m",
+            f"neighbours  {', '.join(sorted(fleet.neighbours)) or 'none (u_c = u_d)'}",
+            f"speed law   h {co.h_mps:g} m/s, ell {co.ell_m:g} m, "
+            f"stale after {co.stale_after_s:g} s",
+        ]
+    safe_m = sep.pair_safe_distance_m(ship.vessel.length_m, ship.vessel.length_m)
+    lines += [
+        "separation  " + (f"safe distance {safe_m:.2f} m (same hulls)" if sep.enabled else "off"),
         f"zenoh       {z.mode}, listen {list(z.listen)}, connect {list(z.connect)}, "
         f"lease {z.lease_s:g} s",
     ]
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -129,23 +129,40 @@ class RecordConfig:
 
 @dataclass(frozen=True)
 class FleetConfig:
-    """The fleet file every boat of a formation shares (docs/method.md §6): where, how fast, who is
-    where.
+    """The fleet file every boat of a fleet shares: where, how fast, who is where.
 
-    The reference path and u_d are the formation's; each boat follows its slot's offset path.
+    A formation (docs/method.md §6) names the reference path and u_d, and each boat follows its
+    slot's offset path. A fleet without a formation lists its `boats`; each boat gives its own
+    path (and may give its own mission) in its ship file. Every fleet boat shares its state with
+    every other and keeps apart from them (`separation`, docs/separation.md).
     """
 
     fleet_id: str
     datum: GeoDatum
-    path: PathConfig
     mission: MissionConfig
-    formation: FormationSpec
+    path: PathConfig | None = None  # the formation's reference path
+    formation: FormationSpec | None = None
+    boats: tuple[str, ...] = ()  # the fleet's boats, when it has no formation
     fence: FenceConfig = field(default_factory=FenceConfig)  # every boat's, unless its own
     # Inter-vessel collision avoidance (docs/separation.md): on unless `enabled: false`.
     separation: SeparationConfig = field(default_factory=SeparationConfig)
 
     def __post_init__(self) -> None:
         _check_name("fleet_id", self.fleet_id)
+        if self.formation is None:
+            if self.path is not None:
+                raise ValueError("path: a fleet without a formation has no reference path")
+            if not self.boats:
+                raise ValueError("boats: name the fleet's boats (or give it a formation)")
+            for b in self.boats:
+                _check_name("boats", b)
+            if len(set(self.boats)) != len(self.boats):
+                raise ValueError("boats: a boat is named twice")
+            return
+        if self.path is None:
+            raise ValueError("path: a formation needs its reference path")
+        if self.boats:
+            raise ValueError("boats: a formation's boats are its slots")
         h = self.formation.coordination.h_mps
         if self.mission.min_speed_mps <= h:
             # docs/method.md §6.2: u_d in [u_min + h, u_max - h], so that u_c stays positive.
@@ -153,6 +170,11 @@ class FleetConfig:
                 f"mission: u_d ({self.mission.min_speed_mps:g} m/s at its lowest) must exceed "
                 f"the coordination bound h ({h:g} m/s)"
             )
+
+    @property
+    def members(self) -> frozenset[str]:
+        """Every boat of the fleet."""
+        return frozenset(self.formation.slots if self.formation is not None else self.boats)
 
 
 @dataclass(frozen=True)
@@ -175,7 +197,8 @@ class ShipConfig:
     link: LinkConfig
     thrusters: ThrusterConfig
     # A single boat names its datum, path and mission here; a formation boat takes all three
-    # from its fleet file (and must not give them here).
+    # from its fleet file (and must not give them here); a boat of a fleet without a formation
+    # takes the datum (and, unless it gives its own, the mission) and gives its own path.
     datum: GeoDatum | None = None
     path: PathConfig | None = None
     mission: MissionConfig | None = None
@@ -192,9 +215,8 @@ class ShipConfig:
         _check_name("boat_id", self.boat_id)
         own = {"datum": self.datum, "path": self.path, "mission": self.mission}
         if self.fleet is not None:
-            given = [k for k, v in own.items() if v is not None]
-            if given:
-                raise ValueError(f"{given[0]}: a fleet boat takes {given[0]} from its fleet file")
+            if self.datum is not None:
+                raise ValueError("datum: a fleet boat takes datum from its fleet file")
         else:
             for key, value in own.items():
                 if value is None:
@@ -208,8 +230,8 @@ class ResolvedFleet:
     source: Path
     config: FleetConfig
     zenoh: ZenohConfig
-    slot: Slot
-    neighbours: frozenset[str]
+    slot: Slot | None  # None: the fleet has no formation
+    neighbours: frozenset[str]  # whom the formation law listens to (none without a formation)
     reference_path: PathSpec
 
 
@@ -233,7 +255,9 @@ class ResolvedShip:
 
     @property
     def lateral_offset_m(self) -> float:
-        return 0.0 if self.fleet is None else self.fleet.slot.lateral_m
+        if self.fleet is None or self.fleet.slot is None:
+            return 0.0
+        return self.fleet.slot.lateral_m
 
     def own_path(self) -> Track:
         """The path this boat follows: the reference, or its slot's offset of it."""
@@ -266,18 +290,17 @@ def load_ship(path: str | Path) -> ResolvedShip:
         raise ConfigError(source, "vessel", f"vessel file {str(vessel_file)!r} does not exist")
     vessel = build(VesselParams, load_yaml_file(vessel_file), str(vessel_file))
     fleet_cfg: FleetConfig | None = None
+    fleet_source = source
     if cfg.fleet is not None:
         fleet_file = (file.parent / cfg.fleet.file).resolve()
         if not fleet_file.is_file():
             raise ConfigError(
                 source, "fleet.file", f"fleet file {str(fleet_file)!r} does not exist"
             )
-        fleet_cfg = build(FleetConfig, load_yaml_file(fleet_file), str(fleet_file))
-        path_source, datum, path_cfg, mission = (
-            str(fleet_file),
-            fleet_cfg.datum,
-            fleet_cfg.path,
-            fleet_cfg.mission,
+        fleet_source = str(fleet_file)
+        fleet_cfg = build(FleetConfig, load_yaml_file(fleet_file), fleet_source)
+        path_source, datum, path_cfg, mission = _fleet_boat_mission(
+            fleet_cfg, cfg, source, fleet_source
         )
     else:
         assert cfg.datum is not None and cfg.path is not None and cfg.mission is not None
@@ -296,12 +319,12 @@ def load_ship(path: str | Path) -> ResolvedShip:
         )
     fleet = None
     if fleet_cfg is not None and cfg.fleet is not None:
-        fleet = _resolve_fleet(fleet_cfg, cfg, path_source, spec, vessel.length_m)
+        fleet = _resolve_fleet(fleet_cfg, cfg, fleet_source, spec, vessel.length_m)
     records_dir = (file.parent / cfg.records.dir).resolve()
     autopilot = with_thruster_limits(cfg.autopilot, cfg.thrusters)
     fence, fence_source = cfg.fence, source
     if not fence.enabled and fleet_cfg is not None:
-        fence, fence_source = fleet_cfg.fence, path_source
+        fence, fence_source = fleet_cfg.fence, fleet_source
     area, warnings = _resolve_fence(fence, fence_source, frame, spec, fleet)
     return ResolvedShip(
         file, cfg, vessel, frame, spec, autopilot, records_dir, datum, mission, fleet,
@@ -319,7 +342,8 @@ def _resolve_fence(
         area = build_fence_area(fence, frame, Path(source).parent)
     except FenceError as exc:
         raise ConfigError(source, "fence", str(exc)) from exc
-    own = slot_path(build_path(spec), 0.0 if fleet is None else fleet.slot.lateral_m)
+    lateral_m = 0.0 if fleet is None or fleet.slot is None else fleet.slot.lateral_m
+    own = slot_path(build_path(spec), lateral_m)
     xs, ys = own.sample(2000)
     outside = path_leaves_area(area, list(zip(xs.tolist(), ys.tolist(), strict=True)))
     if outside is None:
@@ -331,10 +355,33 @@ def _resolve_fence(
     return area, (why,)
 
 
+def _fleet_boat_mission(
+    fleet_cfg: FleetConfig, cfg: ShipConfig, source: str, fleet_source: str
+) -> tuple[str, GeoDatum, PathConfig, MissionConfig]:
+    """(file the path comes from, datum, path, mission) of a fleet boat."""
+    if fleet_cfg.formation is not None:
+        for key, value in (("path", cfg.path), ("mission", cfg.mission)):
+            if value is not None:
+                raise ConfigError(source, key, f"a formation boat takes {key} from its fleet file")
+        assert fleet_cfg.path is not None
+        return fleet_source, fleet_cfg.datum, fleet_cfg.path, fleet_cfg.mission
+    if cfg.boat_id not in fleet_cfg.boats:
+        known = ", ".join(fleet_cfg.boats)
+        raise ConfigError(fleet_source, "boats", f"{cfg.boat_id!r} is not one of them ({known})")
+    if cfg.path is None:
+        raise ConfigError(source, "path", "missing: a boat of a fleet without formation gives it")
+    return source, fleet_cfg.datum, cfg.path, cfg.mission or fleet_cfg.mission
+
+
 def _resolve_fleet(
     fleet_cfg: FleetConfig, cfg: ShipConfig, fleet_source: str, spec: PathSpec, length_m: float
 ) -> ResolvedFleet:
+    assert cfg.fleet is not None
     formation = fleet_cfg.formation
+    if formation is None:
+        return ResolvedFleet(
+            Path(fleet_source), fleet_cfg, cfg.fleet.zenoh, None, frozenset(), spec
+        )
     if cfg.boat_id not in formation.slots:
         known = ", ".join(sorted(formation.slots))
         raise ConfigError(
@@ -351,7 +398,6 @@ def _resolve_fleet(
         too_close = slots_too_close(offsets, sep.pair_safe_distance_m(length_m, length_m))
         if too_close is not None:
             raise ConfigError(fleet_source, "formation.slots", too_close)
-    assert cfg.fleet is not None
     return ResolvedFleet(
         Path(fleet_source),
         fleet_cfg,

@@ -294,13 +294,18 @@ def _run_log(run_dir: Path) -> logging.Handler:
 def open_fleet(ship: ResolvedShip, speed_factor: float) -> FleetAgent:
     """The zenoh session and the coordinator, with a fresh boot epoch for this start."""
     assert ship.fleet is not None
-    spec = ship.fleet.config.formation
+    fleet_cfg = ship.fleet.config
+    spec = fleet_cfg.formation
     table = PeerTable(
-        ship.fleet.config.fleet_id,
+        fleet_cfg.fleet_id,
         ship.config.boat_id,
-        frozenset(spec.slots),
+        fleet_cfg.members,
         ship.fleet.neighbours,
-        stale_after_s=spec.coordination.stale_after_s,
+        stale_after_s=(
+            spec.coordination.stale_after_s
+            if spec is not None
+            else fleet_cfg.separation.stale_after_s
+        ),
     )
     # Zenoh's lease runs on wall time: on the bench it is divided by the rig's speed factor.
     link = FleetLink(ship.fleet.zenoh, table, wall_time_scale=speed_factor)

@@ -61,7 +61,7 @@ class Coordinator:
     def __init__(
         self,
         boat_id: str,
-        spec: FormationSpec,
+        spec: FormationSpec | None,
         frame: LocalFrame,
         reference: Path,
         table: PeerTable,
@@ -72,8 +72,9 @@ class Coordinator:
         self.boot_epoch = boot_epoch
         self.frame = frame
         self.reference = reference
-        self.member = FormationMember.from_spec(spec, self.boat_id)
-        self.listens = spec.listens_to()
+        # None: a fleet without a formation (no speed law; samples for separation only).
+        self.member = FormationMember.from_spec(spec, self.boat_id) if spec is not None else None
+        self.listens = spec.listens_to() if spec is not None else {}
         self._seq = 0
         self._w_ref: float | None = None
         self._last: tuple[tuple[float, float, float, float], AlongTrack] | None = None
@@ -100,6 +101,7 @@ class Coordinator:
 
     def update(self, t_fleet_s: float, nav: NavState, u_d_mps: float) -> CoordinatorOutput:
         """u_c for this tick from the neighbours that are live now (docs/method.md §6.2-6.3)."""
+        assert self.member is not None, "update: this fleet has no formation"
         at = self.progress(nav)
         fresh = self.table.live_neighbours(t_fleet_s)
         usable = {

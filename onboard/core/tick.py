@@ -166,6 +166,32 @@ def _nan_none(value: float | None) -> float:
     return math.nan if value is None else value
 
 
+def separation_input(
+    autopilot: Autopilot,
+    nav: NavState,
+    u_d_mps: float,
+    neighbours: Sequence[Neighbour],
+    last_control: ControlOutput | None,
+    fence: FenceLimit | None,
+    fence_cmd: FenceCommand | None,
+) -> SeparationInput:
+    """The separation layer's input for one boat's tick: the heading and speed path following
+    (or the fence) wants, the path's course and the turning and thrust envelope
+    (docs/separation.md §13). The same for the service's tick and the in-process simulator."""
+    psi_d = last_control.psi_d_path_rad if last_control is not None else math.nan
+    return SeparationInput(
+        nav=nav,
+        psi_d_rad=psi_d if math.isfinite(psi_d) else autopilot.path_tangent_rad(),
+        u_d_mps=fence_cmd.u_mps if fence_cmd is not None else u_d_mps,
+        neighbours=neighbours,
+        path_course_rad=autopilot.path_tangent_rad(),
+        r_max_rad_s=autopilot.budget.r_max(nav.u_mps),
+        accel_limit_mps2=autopilot.cfg.control.accel_limit_mps2,
+        fence=fence,
+        fence_commanding=fence_cmd is not None,
+    )
+
+
 class Schedule:
     """The tick's periodic reports: each name is due once per its period of tick time."""
 
@@ -280,7 +306,7 @@ class OnboardCore:
         if self.coordinator is not None and inp.peers is not None:
             self.coordinator.table.ingest(inp.peers, t_fleet_s)
         if nav is not None and self.supervisor.engaged:
-            if self.coordinator is not None:
+            if self.coordinator is not None and self.coordinator.member is not None:
                 # docs/method.md §6.2: the slot's speed reference from the live neighbours.
                 self.formation = self.coordinator.update(t_fleet_s, nav, u_mission)
                 u_mission = self.formation.formation.u_own_mps
@@ -504,23 +530,14 @@ class OnboardCore:
             n = neighbour_from_sample(sample, self.setup.frame)
             self._neighbour_of[boat] = (sample, n)
             fresh.append(n)
-        last = self.last_control
-        psi_d = last.psi_d_path_rad if last is not None else self.autopilot.path_tangent_rad()
         area = self.setup.fence_area
-        inp = SeparationInput(
-            nav=nav,
-            psi_d_rad=psi_d if math.isfinite(psi_d) else nav.psi_rad,
-            u_d_mps=fence_cmd.u_mps if fence_cmd is not None else u_d_mps,
-            neighbours=fresh,
-            path_course_rad=self.autopilot.path_tangent_rad(),
-            r_max_rad_s=self.autopilot.budget.r_max(nav.u_mps),
-            accel_limit_mps2=self.setup.autopilot.control.accel_limit_mps2,
-            fence=(
-                FenceLimit(area.signed_distance, self.setup.fence.margin_m)
-                if area is not None
-                else None
-            ),
-            fence_commanding=fence_cmd is not None,
+        fence = (
+            FenceLimit(area.signed_distance, self.setup.fence.margin_m)
+            if area is not None
+            else None
+        )
+        inp = separation_input(
+            self.autopilot, nav, u_d_mps, fresh, self.last_control, fence, fence_cmd
         )
         return self.separation.update(t_fleet_s, inp)
 
@@ -646,10 +663,11 @@ class OnboardCore:
         if self.last_control is not None:
             parts.append(f"xte {self.last_control.y_e_m:+.2f} m")
             parts.append(f"u_ref {self.last_control.u_ref_mps:.2f} m/s")
-        if self.coordinator is not None:
-            co = self.coordinator
+        co = self.coordinator
+        if co is not None and co.member is not None:
             n = len(co.member.neighbours)
             parts.append(f"neighbours {len(co.live)}/{n}" + (" SPLIT" if co.split else ""))
+        if co is not None:
             rejected = sum(co.rejections().values())
             if rejected:
                 parts.append(f"peer samples rejected {rejected}")
