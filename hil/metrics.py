@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Protocol
@@ -316,6 +317,33 @@ def formation_metrics(
             d = np.hypot(x_m[:, i] - x_m[:, j], y_m[:, i] - y_m[:, j])
             min_sep = min(min_sep, float(np.min(d)))
     return FormationMetrics(converge, rms, mx, min_sep)
+
+
+def separation_metrics(
+    boats: Sequence[str], x_m: FloatArray, y_m: FloatArray
+) -> dict[str, float | list[str] | None]:
+    """min_separation_m: the smallest true distance between two boats' body origins over the
+    run, and min_separation_pair: which two (sorted). x_m, y_m are (ticks, boats)."""
+    x, y = np.asarray(x_m, dtype=np.float64), np.asarray(y_m, dtype=np.float64)
+    best: tuple[float, list[str]] | None = None
+    for i in range(len(boats)):
+        for j in range(i + 1, len(boats)):
+            d = np.hypot(x[:, i] - x[:, j], y[:, i] - y[:, j])
+            d = d[np.isfinite(d)]
+            if d.size and (best is None or float(d.min()) < best[0]):
+                best = (float(d.min()), sorted((boats[i], boats[j])))
+    if best is None:
+        return {"min_separation_m": None, "min_separation_pair": None}
+    return {"min_separation_m": best[0], "min_separation_pair": best[1]}
+
+
+def time_in_state_s(t_s: FloatArray, active: npt.NDArray[np.bool_]) -> float:
+    """Seconds a flag was set, each sample holding until the next (zero-order hold)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    a = np.asarray(active, dtype=bool)
+    if t.size < 2:
+        return 0.0
+    return float(np.sum(np.diff(t)[a[:-1]]))
 
 
 class SignedDistanceArea(Protocol):

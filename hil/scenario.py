@@ -25,6 +25,7 @@ from onboard.core.fence import FenceConfig
 from onboard.core.formation import FormationSpec
 from onboard.core.path import PathSpec
 from onboard.core.schema import ConfigError, build, deep_merge, num
+from onboard.core.separation import SeparationConfig
 from onboard.core.vessel import VesselParams
 
 
@@ -43,6 +44,10 @@ class InitialState:
 @dataclass(frozen=True)
 class BoatSpec:
     initial: InitialState
+    # A boat of a fleet without a formation may follow its own path at its own speed; by
+    # default it follows the scenario's path at the mission's speed.
+    path: PathSpec | None = None
+    speed_mps: float | None = num(default=None, gt=0.0, max=30.0, unit="m/s")
 
 
 @dataclass(frozen=True)
@@ -81,9 +86,10 @@ class ScenarioConfig:
     # The fleet's slots, graph and speed-law gains (docs/method.md §6); None: every boat on the path
     # itself.
     formation: FormationSpec | None = None
-    # The geofence every boat enforces (zones in lat/lon about hil.datum's frame;
-    # docs/method.md-free).
+    # The geofence every boat enforces (zones in lat/lon about hil.datum's frame).
     fence: FenceConfig = field(default_factory=FenceConfig)
+    # Inter-vessel collision avoidance of a fleet (docs/separation.md); a lone boat has none.
+    separation: SeparationConfig = field(default_factory=SeparationConfig)
     hil: HilSpec = field(default_factory=HilSpec)  # `usv-hil serve` only; `sim` ignores it
     # Extra ship-file keys for each boat's `usv-onboard` in the rig (estimator, failsafe, loop);
     # validated when the rig writes and loads the ship files, before anything starts.
@@ -92,6 +98,11 @@ class ScenarioConfig:
     def __post_init__(self) -> None:
         if not self.boats:
             raise ValueError("boats: a scenario needs at least one boat")
+        own = sorted(b for b, spec in self.boats.items() if spec.path or spec.speed_mps)
+        if self.formation is not None and own:
+            raise ValueError(
+                f"boats: {own[0]}: a formation boat follows its slot, not its own path"
+            )
         if self.formation is not None:
             missing = sorted(set(self.boats) - set(self.formation.slots))
             extra = sorted(set(self.formation.slots) - set(self.boats))
@@ -113,6 +124,17 @@ class ScenarioConfig:
                 "plant_rate_hz: must be a whole multiple of control_rate_hz "
                 f"({self.plant_rate_hz} / {self.control_rate_hz})"
             )
+
+
+def boat_path_spec(cfg: ScenarioConfig, boat: str) -> PathSpec:
+    """The path a boat's own mission follows (before any formation offset)."""
+    return cfg.boats[boat].path or cfg.path
+
+
+def boat_speed_mps(cfg: ScenarioConfig, boat: str) -> float:
+    """u_d of a boat: its own, or the mission's."""
+    own = cfg.boats[boat].speed_mps
+    return cfg.mission.speed_mps if own is None else own
 
 
 @dataclass(frozen=True)

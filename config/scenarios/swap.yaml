@@ -1,0 +1,54 @@
+# Four boats whose paths all pass through the origin at the same time, from the four compass
+# points: usv1 heading north, usv2 south, usv3 east, usv4 west.
+#   usv-hil sim config/scenarios/swap.yaml --out out/swap
+#   usv-hil rig config/scenarios/swap.yaml --out out/rig-swap --variant avoid
+name: swap
+description: Four boats swapping sides through one point at the same time (separation)
+duration_s: 170
+path:
+  waypoints: [[-150, 0], [150, 0]]
+mission: {speed_mps: 2.0}
+boats:
+  usv1:
+    initial: {x_m: -150, y_m: 0, psi_deg: 0, u_mps: 2.0}
+    path: {waypoints: [[-150, 0], [190, 0]]}
+  usv2:
+    initial: {x_m: 150, y_m: 0, psi_deg: 180, u_mps: 2.0}
+    path: {waypoints: [[150, 0], [-190, 0]]}
+  usv3:
+    initial: {x_m: 0, y_m: -150, psi_deg: 90, u_mps: 2.0}
+    path: {waypoints: [[0, -150], [0, 190]]}
+  usv4:
+    initial: {x_m: 0, y_m: 150, psi_deg: -90, u_mps: 2.0}
+    path: {waypoints: [[0, 150], [0, -190]]}
+vessel: ../vessels/paper-model.yaml
+stop_at_path_end: true
+control_rate_hz: 20
+plant_rate_hz: 100
+plant: {thrust_lag_s: 0.15}                # the emulator's default lag, in `sim` too
+
+# The formation scenario's controller: recommended guidance, the saturation layers with
+# |T_u| <= 30 N and |T_r| <= 40 N m, and the thrust-lag extension.
+autopilot:
+  guidance: {delta_min_m: 5, delta_chi_m: 7, sigma: 3, gamma: 0.002, anti_windup: true,
+             sideslip_feedforward: model}
+  control:
+    k1: 10
+    k2: 25
+    k3: 5
+    limits: {max_surge_force_n: 30, max_yaw_moment_nm: 40}
+    reference_model: {enabled: true}
+    thrust_lag: {enabled: true, tau_c_s: 0.175}
+
+hil:
+  datum: {lat0_deg: 35.7072377, lon0_deg: 120.150320}
+  speed_factor: 4
+  thrusters: {kind: separate, max_forward_thrust_n: 30, max_reverse_thrust_n: 30,
+              max_yaw_moment_nm: 40}
+  seed: 7
+
+# `avoid`: separation on (the default); `off`: the same encounter without it, to show it bites.
+variants:
+  avoid: {}
+  "off":
+    separation: {enabled: false}
