@@ -7,9 +7,11 @@ a fresh layer, and the own boat follows the layer's command, so the timed ticks 
 candidate search of real encounters, not just the prediction. One `SeparationLayer.update` per
 tick with the 19 newest states.
 
-Baselines in the same run: a plain CPA loop over the 19 boats (the prediction alone, scalar
-Python), and the same loop through the layer with `enabled: false` (tracks, extrapolation and
-the recorded CPA, no encounters, no search). Target on this machine: <= 100 us median per tick.
+The candidate search runs at most every `replan_interval_s` (0.25 s) and whenever an encounter
+begins or ends; its ticks are also reported on their own. Baselines in the same run: a plain
+CPA loop over the 19 boats (the prediction alone, scalar Python), and the same loop through the
+layer with `enabled: false` (tracks, extrapolation and the recorded CPA, no encounters, no
+search). Target on this machine: <= 100 us median per tick.
 Usage: `python -m bench.bench_separation`.
 """
 
@@ -61,11 +63,13 @@ def _episode(rng: random.Random) -> list[tuple[float, float, float, float]]:
     return boats
 
 
-def _run(cfg: SeparationConfig, seed: int) -> tuple[list[float], list[float], int]:
-    """Per-tick times of the layer and of the plain CPA loop [us], and ticks that searched."""
+def _run(cfg: SeparationConfig, seed: int) -> tuple[list[float], list[float], list[float], int]:
+    """Per-tick times of the layer, of the plain CPA loop and of the ticks that re-planned
+    [us], and the ticks with a resolution."""
     rng = random.Random(seed)
     layer_us: list[float] = []
     plain_us: list[float] = []
+    replan_us: list[float] = []
     searched = 0
     t_s = 0.0
     for _ in range(EPISODES):
@@ -97,6 +101,8 @@ def _run(cfg: SeparationConfig, seed: int) -> tuple[list[float], list[float], in
             c = time.perf_counter()
             layer_us.append((b - a) * 1e6)
             plain_us.append((c - b) * 1e6)
+            if out.replanned:
+                replan_us.append((b - a) * 1e6)
             searched += out.target_offset_rad != 0.0 or out.target_speed_mps is not None
             # Own boat follows the command (kinematic, turn-rate limited).
             psi_c = out.heading_offset_rad
@@ -107,12 +113,12 @@ def _run(cfg: SeparationConfig, seed: int) -> tuple[list[float], list[float], in
             x += u * math.cos(psi) * DT_S
             y += u * math.sin(psi) * DT_S
             t_s += DT_S
-    return layer_us, plain_us, searched
+    return layer_us, plain_us, replan_us, searched
 
 
 def main() -> int:
-    on, plain, searched = _run(SeparationConfig(), seed=1)
-    off, _, _ = _run(SeparationConfig(enabled=False), seed=1)
+    on, plain, replan, searched = _run(SeparationConfig(), seed=1)
+    off, _, _, _ = _run(SeparationConfig(enabled=False), seed=1)
     on.sort()
     med = statistics.median(on)
     p99 = on[int(0.99 * len(on))]
@@ -121,6 +127,8 @@ def main() -> int:
             ("separation tick median [us] (19 others, 4 threats)", med, ("<=", 100.0)),
             ("separation tick p99 [us]", p99, None),
             ("  ticks with a resolution [%]", 100.0 * searched / len(on), None),
+            ("  ticks that re-planned (<= 4 Hz) [%]", 100.0 * len(replan) / len(on), None),
+            ("  re-planning tick median [us]", statistics.median(replan), None),
             ("  baseline: layer disabled, median [us]", statistics.median(off), None),
             (
                 "  baseline: plain CPA loop over 19 boats, median [us]",

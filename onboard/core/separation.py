@@ -22,6 +22,7 @@ offset to the desired heading and caps the speed; with the fence commanding, onl
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -435,8 +436,10 @@ def slots_too_close(offsets: Mapping[str, tuple[float, float]], safe_m: float) -
 
 # ---- the layer --------------------------------------------------------------------------------
 
-# A track is one tuple per neighbour (one array per tick): these are its columns.
-_T, _X, _Y, _VX, _VY, _R0, _MAN, _LEN = range(8)
+# A track is one tuple per neighbour, laid out so that a tick's array of them views as complex:
+# (x + iy, vx + ivy, t + 0i). What changes only with the fleet is kept apart (_Static).
+_X, _Y, _VX, _VY, _T = range(5)
+_TRACK_FLOATS = 6
 # Encounter codes of the candidate search's columns (§5).
 _STAND_ON, _MUTUAL, _GIVE_WAY = 1, 2, 3
 _ROLE_CODE: dict[Role, int] = {"stand-on": _STAND_ON, "mutual": _MUTUAL, "give-way": _GIVE_WAY}
@@ -462,6 +465,15 @@ class _Threat:
     # against the other's intent, not against its avoiding manoeuvre, and a stand-on boat holds
     # the encounter until past, whatever the give-way boat does (§7).
     v_mps: complex
+
+
+@dataclass(frozen=True, slots=True)
+class _Static:
+    """A neighbour's hull and status: its safe distance plus the age-free radius (§3)."""
+
+    r0_m: float
+    manoeuvring: bool
+    length_m: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -491,10 +503,18 @@ class SeparationLayer:
         self.cfg = cfg
         self.own_id = own_id
         self.own_length_m = own_length_m
-        self._tracks: dict[str, tuple[float, ...]] = {}
+        self._tracks: dict[str, tuple[float, float, float, float, float, float]] = {}
+        self._static: dict[str, _Static] = {}
         self._r0_m: dict[float | None, float] = {}
+        # Sorted ids and the static columns, rebuilt only when the fleet or a status changes.
+        self._ids: list[str] = []
+        self._index: dict[str, int] = {}
+        self._static_r0 = np.zeros(0)
+        self._static_man = np.zeros(0)
+        self._static_dirty = True
         self._ghosts: dict[str, _Ghost] = {}
         self._threats: dict[str, _Threat] = {}
+        self._threat_version = 0  # +1 whenever an encounter begins or ends
         self._stale: set[str] = set()
         self._t_last_s: float | None = None
         self._last_data_s: float | None = None
@@ -526,28 +546,28 @@ class SeparationLayer:
     # ---- tracks -------------------------------------------------------------------------------
 
     def _ingest(self, neighbours: Iterable[Neighbour]) -> None:
-        tracks = self._tracks
+        tracks, static = self._tracks, self._static
+        cos, sin = math.cos, math.sin
+        newest = self._last_data_s
         for n in neighbours:
-            old = tracks.get(n.boat_id)
-            if (old is not None and n.t_s <= old[_T]) or n.boat_id == self.own_id:
+            boat = n.boat_id
+            old = tracks.get(boat)
+            if (old is not None and n.t_s <= old[_T]) or boat == self.own_id:
                 continue
-            r0 = self._r0_m.get(n.length_m)
-            if r0 is None:
-                r0 = self._r0_m[n.length_m] = self._base_radius_m(n.length_m)
-            tracks[n.boat_id] = (
-                n.t_s,
-                n.x_m,
-                n.y_m,
-                n.speed_mps * math.cos(n.course_rad),
-                n.speed_mps * math.sin(n.course_rad),
-                r0,
-                1.0 if n.manoeuvring else 0.0,
-                self.own_length_m if n.length_m is None else n.length_m,
-            )
-            if old is None:
-                self._ghosts.pop(n.boat_id, None)
-            if self._last_data_s is None or n.t_s > self._last_data_s:
-                self._last_data_s = n.t_s
+            v = n.speed_mps
+            tracks[boat] = (n.x_m, n.y_m, v * cos(n.course_rad), v * sin(n.course_rad), n.t_s, 0.0)
+            st = static.get(boat)
+            length = self.own_length_m if n.length_m is None else n.length_m
+            if st is None or st.manoeuvring != n.manoeuvring or st.length_m != length:
+                r0 = self._r0_m.get(n.length_m)
+                if r0 is None:
+                    r0 = self._r0_m[n.length_m] = self._base_radius_m(n.length_m)
+                static[boat] = _Static(r0, n.manoeuvring, length)
+                self._static_dirty = True
+                self._ghosts.pop(boat, None)
+            if newest is None or n.t_s > newest:
+                newest = n.t_s
+        self._last_data_s = newest
 
     def _base_radius_m(self, length_m: float | None) -> float:
         """The pair's safe distance plus the age-independent part of the radius (§3)."""
@@ -570,12 +590,15 @@ class SeparationLayer:
                     tr[_Y] + tr[_VY] * cfg.drop_after_s,
                     math.hypot(tr[_VX], tr[_VY]),
                     self._radius_m(cfg.drop_after_s),
-                    tr[_LEN],
+                    self._static[boat].length_m,
                 )
                 del self._tracks[boat]
+                del self._static[boat]
+                self._static_dirty = True
                 self._stale.discard(boat)
                 events.append(f"sep: {boat} dropped (no data for {age:.1f} s)")
                 if self._threats.pop(boat, None) is not None:
+                    self._threat_version += 1
                     events.append(f"avoid: clear of {boat} (dropped)")
             elif age > cfg.stale_after_s:
                 if boat not in self._stale:
@@ -590,20 +613,29 @@ class SeparationLayer:
         """Every track extrapolated to now, relative to us (§2), with its radius (§3)."""
         cfg = self.cfg
         nav = inp.nav
-        ids = sorted(self._tracks)
-        a = np.array([self._tracks[b] for b in ids], dtype=float).reshape(len(ids), 8)
-        age = t_s - a[:, _T]
+        if self._static_dirty:
+            self._ids = sorted(self._tracks)
+            self._index = {b: i for i, b in enumerate(self._ids)}
+            self._static_r0 = np.array([self._static[b].r0_m for b in self._ids])
+            self._static_man = np.array([float(self._static[b].manoeuvring) for b in self._ids])
+            self._static_dirty = False
+        ids = self._ids
+        tracks = self._tracks
+        flat = itertools.chain.from_iterable([tracks[b] for b in ids])
+        a = np.fromiter(flat, float, _TRACK_FLOATS * len(ids)).view(np.complex128)
+        a = a.reshape(len(ids), _TRACK_FLOATS // 2)
+        age = t_s - a[:, 2].real
         if len(ids) and (self._stale or age.max() > cfg.stale_after_s):
             self._age_tracks(t_s, events)
-            if len(self._tracks) != len(ids):
+            if self._static_dirty:
                 return self._view(t_s, inp, path_dir, events)
-        v = a[:, _VX] + 1j * a[:, _VY]
-        p = (a[:, _X] - nav.x_m) + 1j * (a[:, _Y] - nav.y_m) + v * age
-        r_safe = a[:, _R0] + cfg.uncertainty_growth_mps * np.maximum(age, 0.0)
+        v = a[:, 1]
+        p = a[:, 0] + v * age - complex(nav.x_m, nav.y_m)
+        r_safe = self._static_r0 + cfg.uncertainty_growth_mps * np.maximum(age, 0.0)
         e_m = 0.0 if inp.path_course_rad is None or inp.fence_commanding else inp.cross_track_m
         # Our point on the path is e_m to port of us (the path's starboard normal is i * dir).
         q = p if e_m == 0.0 else p + 1j * path_dir * e_m
-        return _View(ids, p, q, v, r_safe, a[:, _MAN])
+        return _View(ids, p, q, v, r_safe, self._static_man)
 
     # ---- the tick -----------------------------------------------------------------------------
 
@@ -648,6 +680,7 @@ class SeparationLayer:
         else:
             for boat in sorted(self._threats):
                 events.append(f"avoid: clear of {boat} (disabled)")
+                self._threat_version += 1
             self._threats.clear()
             blind = False
         if blind != self._blind:
@@ -658,7 +691,7 @@ class SeparationLayer:
         target_off, target_speed = 0.0, u_d
         replanned = False
         if cfg.enabled and any(th.role != "stand-on" for th in self._threats.values()):
-            key = (inp.fence_commanding, *sorted((b, th.role) for b, th in self._threats.items()))
+            key = (inp.fence_commanding, self._threat_version)
             plan = self._plan
             if (
                 plan is None
@@ -690,7 +723,7 @@ class SeparationLayer:
         self._rate_limit_cap(cap_target, u_d, nav.u_mps, accel * dt)
 
         state: State = "blind" if blind else ("avoiding" if self._threats else "clear")
-        worst = self._worst(view.ids, cpa_nom)
+        worst = self._worst(cpa_nom)
         w_cpa = w_tcpa = None
         w_role: Role | None = None
         if worst is not None:
@@ -739,15 +772,13 @@ class SeparationLayer:
             if self._cap_mps >= u_d:
                 self._cap_mps = None
 
-    def _worst(self, ids: list[str], cpa_nom: FloatArray) -> int | None:
+    def _worst(self, cpa_nom: FloatArray) -> int | None:
         """The threat the record names: the closest one we act on, else the closest at all."""
         if not self._threats:
             return None
         best: tuple[int, float, int] | None = None
-        for i, boat in enumerate(ids):
-            th = self._threats.get(boat)
-            if th is None:
-                continue
+        for boat, th in self._threats.items():
+            i = self._index[boat]
             key = (0 if th.role != "stand-on" else 1, float(cpa_nom[i]), i)
             if best is None or key < best:
                 best = key
@@ -766,27 +797,29 @@ class SeparationLayer:
         events: list[str],
     ) -> None:
         cfg = self.cfg
-        release = view.r_safe * (1.0 + cfg.hysteresis)
-        mask = cpa_nom < release
-        if self._threats:
-            mask |= np.array([b in self._threats for b in view.ids], dtype=bool)
-        for i in np.flatnonzero(mask):
-            boat = view.ids[int(i)]
+        threats = self._threats
+        ids = view.ids
+        r_safe = view.r_safe
+        below = (cpa_nom < r_safe).tolist()
+        entering = [i for i, hit in enumerate(below) if hit and ids[i] not in threats]
+        for i in [self._index[b] for b in threats] + entering:
+            boat = ids[i]
             c, t = float(cpa_nom[i]), float(tcpa_nom[i])
-            th = self._threats.get(boat)
-            if th is not None and th.role != "give-way":
-                q, w = complex(view.q[i]), th.v_mps - v_nom
-                c, t = cpa(q.real, q.imag, w.real, w.imag, horizon)
+            th = threats.get(boat)
             if th is not None:
+                if th.role != "give-way":
+                    q, w = complex(view.q[i]), th.v_mps - v_nom
+                    c, t = cpa(q.real, q.imag, w.real, w.imag, horizon)
                 # Leave when the path's own motion clears it with margin, or once past.
-                if c >= release[i] or t <= 0.0:
-                    del self._threats[boat]
+                if c >= float(r_safe[i]) * (1.0 + cfg.hysteresis) or t <= 0.0:
+                    del threats[boat]
+                    self._threat_version += 1
                     events.append(f"avoid: clear of {boat}")
-            elif c < view.r_safe[i] and t > 0.0:
+            elif t > 0.0:
                 p, v = complex(view.p[i]), complex(view.v[i])
                 own = (nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps)
                 other = (nav.x_m + p.real, nav.y_m + p.imag, v.real, v.imag)
-                safe_m = cfg.pair_safe_distance_m(self.own_length_m, self._tracks[boat][_LEN])
+                safe_m = cfg.pair_safe_distance_m(self.own_length_m, self._static[boat].length_m)
                 manoeuvring = bool(view.manoeuvring[i])
                 own_first = self.own_id < boat
                 enc = classify_encounter(
@@ -798,7 +831,8 @@ class SeparationLayer:
                     second_manoeuvring=manoeuvring if own_first else True,
                 )
                 role = enc.role_first if own_first else enc.role_second
-                self._threats[boat] = _Threat(enc.kind, role, enc.side, v)
+                threats[boat] = _Threat(enc.kind, role, enc.side, v)
+                self._threat_version += 1
                 events.append(f"avoid: {boat} CPA {c:.1f} m in {t:.1f} s ({enc.kind}, {role})")
 
     # ---- resolution (§5, §6, §9) --------------------------------------------------------------
@@ -884,12 +918,14 @@ class SeparationLayer:
         # Every candidate that clears everything, cheapest first; then the rest, best effort
         # (the fence may refuse the first ones).
         ok = margin >= 0.0
-        rest = self._best_effort(margin, f_k, cost)
-        if ok.any():
-            idx = np.flatnonzero(ok)
-            order = np.concatenate((idx[np.argsort(cost[idx], kind="stable")], rest[~ok[rest]]))
+        if not ok.any():
+            order = self._best_effort(margin, f_k, cost)
         else:
-            order = rest
+            idx = np.flatnonzero(ok)
+            order = idx[np.argsort(cost[idx], kind="stable")]
+            if inp.fence is not None:
+                rest = self._best_effort(margin, f_k, cost)
+                order = np.concatenate((order, rest[~ok[rest]]))
 
         # The veto: create no new conflict with a boat we have no encounter with, and make no
         # such near miss worse (§5).
@@ -900,11 +936,11 @@ class SeparationLayer:
         if len(o):
             p_o, v_oo, r_o = view.p[o], view.v[o], view.r_safe[o]
             w0 = v_oo - v_act
-            c0, _ = _cpa_two_segment(p_o, w0, v_oo - v_c[:1, None], tau[:1], horizon)
-            floor = np.minimum(c0[0], r_o) - 1e-6
-            chunk = order[:VETO_CHUNK]
-            co, _ = _cpa_two_segment(p_o, w0, v_oo - v_c[chunk, None], tau[chunk], horizon)
-            passed = chunk[(co >= floor).all(axis=1)]
+            rows_c = np.concatenate(([null], order[:VETO_CHUNK]))  # the null sets the floor
+            co, _ = _cpa_two_segment(p_o, w0, v_oo - v_c[rows_c, None], tau[rows_c], horizon)
+            floor = np.minimum(co[0], r_o) - 1e-6
+            chunk = rows_c[1:]
+            passed = chunk[(co[1:] >= floor).all(axis=1)]
             if len(passed) == 0 and len(order) > len(chunk):
                 co, _ = _cpa_two_segment(p_o, w0, v_oo - v_c[:, None], tau, horizon)
                 spoil = np.minimum.reduce(co - floor, axis=1)
