@@ -1,9 +1,10 @@
-"""onboard.core.estimator against the RK4 plant and the simulated sensors (METHOD 7.1).
+"""onboard.core.estimator against the RK4 plant and the simulated sensors (docs/method.md §7.1).
 
 The paper-model hull (config/vessels/paper-model.yaml) in hil.plant, hil.sensors with the default
 noise (GNSS 0.3 m white + 0.2 m / 60 s Gauss-Markov, 0.05 m/s; heading 0.5 deg; gyro 0.005 rad/s
 with a 0.002 rad/s bias), a 0.2 m/s current towards 30 deg. Above 0.14 m/s the hull is open-loop
-unstable (METHOD 2.5), so the fast runs close a PD heading loop on the ESTIMATED heading and rate.
+unstable (docs/method.md §2.5), so the fast runs close a PD heading loop on the ESTIMATED heading
+and rate.
 Accuracy is judged after 100 s (convergence takes a few seconds; the margin is for the slow
 GNSS error's transient).
 """
@@ -193,7 +194,8 @@ def simulate(
         if heading_ref is None:
             T_r = open_loop_moment_nm
         elif nav is not None:
-            # PD heading hold on the estimate (METHOD 2.5: the hull needs feedback above 0.14 m/s).
+            # PD heading hold on the estimate (docs/method.md §2.5: the hull needs feedback above
+            # 0.14 m/s).
             kp, kd = pd_gains
             T_r = -kp * wrap(nav.psi_rad - heading_ref(t)) - kd * nav.r_rad_s
         else:
@@ -250,7 +252,8 @@ def test_closed_loop_turning_at_3mps(zigzag_run: Run) -> None:
 
 
 def test_position_uncertainty_is_consistent(zigzag_run: Run) -> None:
-    """The believed pivot-position sigma matches the actual error (METHOD 7.1: consistency)."""
+    """The believed pivot-position sigma matches the actual error (docs/method.md §7.1:
+    consistency)."""
     run = zigzag_run
     sel = run.t >= T_CONVERGED_S
     believed = float(np.sqrt(np.mean(run.sigma_pos[sel] ** 2)))
@@ -260,7 +263,8 @@ def test_position_uncertainty_is_consistent(zigzag_run: Run) -> None:
 
 
 def test_without_gauss_markov_states_the_filter_is_overconfident() -> None:
-    """METHOD 7.1: modelling the slow GNSS error as white makes P believe far too small errors."""
+    """docs/method.md §7.1: modelling the slow GNSS error as white makes P believe far too small
+    errors."""
     run = simulate(est_cfg=EstimatorConfig(gnss_gm_sigma_m=0.0))
     sel = run.t >= T_CONVERGED_S
     believed = float(np.sqrt(np.mean(run.sigma_pos[sel] ** 2)))
@@ -270,8 +274,8 @@ def test_without_gauss_markov_states_the_filter_is_overconfident() -> None:
 
 
 def test_surge_damping_error_shows_up_as_speed_error() -> None:
-    """What is not observable (METHOD 7.1): on a straight line, 10 % more surge damping in the
-    plant than in the model becomes about 0.27 m/s of relative-speed and current error."""
+    """What is not observable (docs/method.md §7.1): on a straight line, 10 % more surge damping
+    in the plant than in the model becomes about 0.27 m/s of relative-speed and current error."""
     vp = vessel_params()
     run = simulate(200.0, heading_ref=lambda t: 0.3, plant=plant_params(vp).scaled({"d11": 1.1}))
     print(f"\n[plant d11 +10 %, straight] {run.summary()}")
@@ -299,9 +303,11 @@ def test_open_loop_stable_slow_turn_through_north_south() -> None:
 
 
 def test_thrust_lag_model_and_varying_thrust() -> None:
-    """Surge force steps 1 <-> 3 N every 15 s, 0.3 s thrust lag in plant and model (METHOD 5.6).
+    """Surge force steps 1 <-> 3 N every 15 s, 0.3 s thrust lag in plant and model
+    (docs/method.md §5.6).
 
-    0.5-1.5 m/s; soft PD gains, because the lag destabilises a stiff heading loop (METHOD 5.6).
+    0.5-1.5 m/s; soft PD gains, because the lag destabilises a stiff heading loop
+    (docs/method.md §5.6).
     """
 
     def surge(t: float) -> float:
@@ -399,7 +405,7 @@ def test_health_before_initialisation_and_covariance_limit() -> None:
     est.update_gnss(GnssFix(0.02, 1.0, 2.0, 0.0, 0.0, True, 0.5, 12))
     nav = est.nav()
     assert nav is not None
-    # Pivot = antenna (body origin) + eps [cos psi, sin psi] (METHOD 2.3).
+    # Pivot = antenna (body origin) + eps [cos psi, sin psi] (docs/method.md §2.3).
     eps = est.vessel.eps_m
     assert nav.x_m == pytest.approx(1.0 + eps * math.cos(0.5))
     assert nav.y_m == pytest.approx(2.0 + eps * math.sin(0.5))
@@ -549,7 +555,7 @@ def test_nonfinite_state_resets_and_reinitialises() -> None:
     assert est.nav() is not None
     # Valid inputs cannot make the state non-finite (they are checked, and an absurd state resets
     # first); simulate a bug instead, white-box.
-    est._x[2] = math.nan
+    est._translation.x[2] = math.nan
     est.predict(0.1, 0.0, 0.0)
     ok, why = est.healthy(0.1)
     assert not ok and why.startswith("reset (non-finite state after prediction")
@@ -628,7 +634,7 @@ def test_cost_per_tick() -> None:
 @pytest.mark.parametrize("gap_model_s", [0.08, 0.0])
 def test_yaw_rate_is_propagated_with_the_model_through_a_gyro_gap(gap_model_s: float) -> None:
     """Lost ATTITUDE frames: after gyro_gap_model_s the rate follows r_dot = F_r + g_r T_r
-    (METHOD 2.4) instead of being held; with 0 it is held, as before."""
+    (docs/method.md §2.4) instead of being held; with 0 it is held."""
     cfg = dataclasses.replace(EstimatorConfig(), gyro_gap_model_s=gap_model_s)
     run = simulate(30.0, heading_ref=None, open_loop_moment_nm=0.0, est_cfg=cfg)
     est = run.est
