@@ -542,10 +542,18 @@ def test_closed_loop_keeps_two_hull_lengths_and_disabled_does_not(name: str) -> 
 def test_closed_loop_field_boats_at_15_knots() -> None:
     """8.3 m boats at 7.7 m/s turning at most 0.024 rad/s at speed (the field hull's envelope):
     they pass 3.3 m apart forming up today; the four-boat swap keeps >= 2 hull lengths."""
-    boats = scenario("four-boat swap", 1500.0, 7.7, FIELD_L_M, turn_c=1.44, r_cap=0.389)
-    assert simulate(boats, 420.0, seed=5, dt=0.2, publish_s=0.2, gnss_sigma_m=0.5) >= 2 * FIELD_L_M
-    for b in boats:
+
+    def boats() -> list[SimBoat]:
+        return scenario("four-boat swap", 1500.0, 7.7, FIELD_L_M, turn_c=1.44, r_cap=0.389)
+
+    def run(fleet: list[SimBoat], enabled: bool) -> float:
+        return simulate(fleet, 420.0, enabled=enabled, seed=5, dt=0.2, gnss_sigma_m=0.5)
+
+    fleet = boats()
+    assert run(fleet, True) >= 2 * FIELD_L_M
+    for b in fleet:
         assert b.changes <= 4, (b.boat_id, b.events)
+    assert run(boats(), False) < FIELD_L_M
 
 
 # ---- hysteresis, envelope (§7, §8) -----------------------------------------------------------
