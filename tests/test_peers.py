@@ -249,6 +249,117 @@ def test_callbacks_queue_bounded_and_drain_validates() -> None:
     link.close()  # never opened: a no-op
 
 
+def _queue_states(link: FleetLink, boats: tuple[str, ...], n: int) -> None:
+    """n samples from each boat, interleaved, through the Zenoh callback (no session)."""
+    on_state: Callable[[FakeSample], None] = link._on_state  # type: ignore[assignment]
+    for seq in range(1, n + 1):
+        for boat in boats:
+            on_state(FakeSample(f"usv/f/{boat}/state", payload(boat, seq, 10.0 + 0.01 * seq)))
+
+
+def _kept(link: FleetLink, boat: str) -> list[int]:
+    """The seqs of `boat`'s payloads take() hands on."""
+    return [
+        s.seq
+        for b, data in link.take().states
+        if b == boat and data is not None and isinstance(s := decode(data), PeerSample)
+    ]
+
+
+def test_injected_drop_takes_the_fraction_of_one_boats_samples_only() -> None:
+    t = PeerTable("f", "usv1", BOATS, frozenset())
+    link = FleetLink(
+        ZenohConfig(), t, queue_len=4096, drop_from="usv2", drop_fraction=0.2, drop_seed=1
+    )
+    _queue_states(link, ("usv2", "usv3"), 1000)
+    inbox = link.take()
+    kept = {b: sum(1 for k, _ in inbox.states if k == b) for b in ("usv2", "usv3")}
+    dropped = link.counters["injected-drop"]
+    assert kept["usv3"] == 1000  # another boat's samples are never dropped
+    assert dropped + kept["usv2"] == 1000 and link.counters["rx"] == 2000
+    assert 150 <= dropped <= 250, dropped  # 20 % of 1000, binomial sd 12.6
+    link.close()
+
+
+def test_injected_drop_is_deterministic_per_seed_and_off_by_default() -> None:
+    def kept(seed: int, other_traffic: bool) -> list[int]:
+        t = PeerTable("f", "usv1", BOATS, frozenset())
+        link = FleetLink(
+            ZenohConfig(), t, queue_len=1024, drop_from="usv2", drop_fraction=0.5, drop_seed=seed
+        )
+        # Fed in batches, as the loop drains once per tick; other boats' traffic in between.
+        out: list[int] = []
+        for _ in range(4):
+            _queue_states(link, ("usv2", "usv4") if other_traffic else ("usv2",), 50)
+            out += _kept(link, "usv2")
+        return out
+
+    assert kept(3, False) == kept(3, True)  # the drops depend on that boat's arrivals only
+    assert kept(3, False) != kept(4, False)
+    plain = FleetLink(ZenohConfig(), PeerTable("f", "usv1", BOATS, frozenset()))
+    _queue_states(plain, ("usv2",), 100)
+    assert len(_kept(plain, "usv2")) == 100 and plain.counters["injected-drop"] == 0
+    everything = FleetLink(
+        ZenohConfig(), PeerTable("f", "usv1", BOATS, frozenset()), drop_from="usv2",
+        drop_fraction=1.0,
+    )  # fmt: skip
+    _queue_states(everything, ("usv2",), 100)
+    assert _kept(everything, "usv2") == [] and everything.counters["injected-drop"] == 100
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="drop_fraction"):
+            FleetLink(ZenohConfig(), PeerTable("f", "usv1", BOATS, frozenset()),
+                      drop_from="usv2", drop_fraction=bad)  # fmt: skip
+    with pytest.raises(ValueError, match="drop_from"):
+        FleetLink(ZenohConfig(), PeerTable("f", "usv1", BOATS, frozenset()),
+                  drop_from="usv/2", drop_fraction=0.5)  # fmt: skip
+
+
+def _ship_with_drop(tmp_path: Path, drop: object) -> Path:
+    """ship2 of a two-boat fleet without formation, with `fleet.drop_samples_from: drop`."""
+    import yaml
+
+    fleet = {
+        "fleet_id": "cross",
+        "datum": {"lat0_deg": 35.7, "lon0_deg": 120.1},
+        "mission": {"speed_mps": 2.0},
+        "boats": ["usv1", "usv2"],
+    }
+    (tmp_path / "fleet.yaml").write_text(yaml.safe_dump(fleet))
+    ship = yaml.safe_load((ROOT / "config" / "ship2.yaml").read_text())
+    ship["vessel"] = str(ROOT / "config" / "vessels" / "paper-model.yaml")
+    ship["fleet"]["file"] = "fleet.yaml"
+    ship["fleet"]["drop_samples_from"] = drop
+    ship["path"] = {"waypoints": [[-100, 0], [100, 0]]}
+    path = tmp_path / "ship.yaml"
+    path.write_text(yaml.safe_dump(ship))
+    return path
+
+
+def test_drop_samples_from_is_validated_and_check_prints_it(tmp_path: Path) -> None:
+    from onboard.app.cli import check_report
+    from onboard.app.config import DropSamples, load_ship
+
+    ship = load_ship(_ship_with_drop(tmp_path, {"boat": "usv1", "fraction": 0.2, "seed": 1}))
+    assert ship.config.fleet is not None
+    assert ship.config.fleet.drop_samples_from == DropSamples("usv1", 0.2, 1)
+    lines = [line for line in check_report(ship) if line.startswith("BENCH FAULT")]
+    assert lines == [
+        "BENCH FAULT drops 20 % of usv1's samples (seed 1): "
+        "remove fleet.drop_samples_from before going to sea"
+    ]
+    for bad, key in (
+        ({"boat": "usv1", "fraction": 1.5}, "fraction"),
+        ({"boat": "usv1", "fraction": 0.0}, "fraction"),
+        ({"boat": "usv/1", "fraction": 0.2}, "boat"),
+        ({"boat": "usv1", "fraction": 0.2, "seed": -1}, "seed"),
+        ({"fraction": 0.2}, "boat"),
+    ):
+        with pytest.raises(ConfigError, match=rf"fleet\.drop_samples_from\.{key}"):
+            load_ship(_ship_with_drop(tmp_path, bad))
+    plain = load_ship(_ship_with_drop(tmp_path, None))
+    assert not any(line.startswith("BENCH") for line in check_report(plain))
+
+
 # --------------------------------------------------------------------------- real Zenoh
 
 

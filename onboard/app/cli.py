@@ -88,6 +88,14 @@ def _fleet_lines(ship: ResolvedShip) -> list[str]:
         f"zenoh       {z.mode}, listen {list(z.listen)}, connect {list(z.connect)}, "
         f"lease {z.lease_s:g} s",
     ]
+    ref = ship.config.fleet
+    drop = ref.drop_samples_from if ref is not None else None
+    if drop is not None:
+        # A bench fault injection: printed so that nobody ships a file carrying it unnoticed.
+        lines.append(
+            f"BENCH FAULT drops {100.0 * drop.fraction:g} % of {drop.boat}'s samples "
+            f"(seed {drop.seed}): remove fleet.drop_samples_from before going to sea"
+        )
     return lines
 
 

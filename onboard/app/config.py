@@ -178,11 +178,29 @@ class FleetConfig:
 
 
 @dataclass(frozen=True)
+class DropSamples:
+    """A bench fault injection: drop `fraction` of `boat`'s state samples on arrival, with a
+    random generator seeded by `seed`, as a lossy radio would. Never set it at sea: this boat
+    would ignore a share of a real neighbour's positions (`--check` prints it)."""
+
+    boat: str
+    fraction: float = num(gt=0.0, max=1.0)
+    seed: int = integer(default=0, min=0)
+
+    def __post_init__(self) -> None:
+        _check_name("boat", self.boat)
+
+
+@dataclass(frozen=True)
 class FleetRef:
-    """A ship file's `fleet:` section: the shared fleet file and this boat's zenoh session."""
+    """A ship file's `fleet:` section: the shared fleet file and this boat's zenoh session.
+
+    `drop_samples_from` is the rig's lossy-radio fault (:class:`DropSamples`), bench only.
+    """
 
     file: str
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    drop_samples_from: DropSamples | None = None
 
 
 def _check_name(key: str, name: str) -> None:

@@ -308,7 +308,22 @@ def open_fleet(ship: ResolvedShip, speed_factor: float) -> FleetAgent:
         ),
     )
     # Zenoh's lease runs on wall time: on the bench it is divided by the rig's speed factor.
-    link = FleetLink(ship.fleet.zenoh, table, wall_time_scale=speed_factor)
+    ref = ship.config.fleet
+    drop = ref.drop_samples_from if ref is not None else None
+    link = FleetLink(
+        ship.fleet.zenoh,
+        table,
+        wall_time_scale=speed_factor,
+        drop_from=drop.boat if drop is not None else None,
+        drop_fraction=drop.fraction if drop is not None else 0.0,
+        drop_seed=drop.seed if drop is not None else 0,
+    )
+    if drop is not None:
+        log.warning(
+            "fleet: BENCH FAULT: dropping %.0f %% of %s's samples (seed %d): "
+            "fleet.drop_samples_from must not be set at sea",
+            100.0 * drop.fraction, drop.boat, drop.seed,
+        )  # fmt: skip
     link.open()
     epoch = new_boot_epoch()
     log.info(

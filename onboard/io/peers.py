@@ -21,6 +21,10 @@ Wall time: Zenoh's lease and reconnect period run on wall time while fleet time 
 `RETRY_FLOOR_S`): this machine's scheduler stalls a process ~100 ms now and then, and a lease of a
 couple of stalls would drop healthy links. Above the floor, link loss is detected after the same
 fleet time as at sea; where a floor binds, later (lease 1 s at 10x: 0.25 s wall = 2.5 s fleet).
+
+Bench fault: a ship file's `fleet.drop_samples_from` makes `take()` drop a seeded share of one
+boat's state payloads before the tick sees them, as a lossy radio from that boat would (the
+rig's `hil.peer_drop`); each is counted as "injected-drop". It must never be set at sea.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import atexit
 import collections
 import json
 import math
+import random
 import secrets
 import threading
 from typing import TYPE_CHECKING, Any
@@ -137,11 +142,29 @@ class FleetLink:
         table: PeerTable,
         wall_time_scale: float = 1.0,
         queue_len: int = QUEUE_LEN,
+        drop_from: str | None = None,
+        drop_fraction: float = 0.0,
+        drop_seed: int = 0,
     ) -> None:
-        """`wall_time_scale`: the rig's speed factor (1 at sea); see `scaled_timing`."""
+        """`wall_time_scale`: the rig's speed factor (1 at sea); see `scaled_timing`.
+
+        `drop_from`, `drop_fraction`, `drop_seed`: the bench's lossy-radio fault (a ship file's
+        `fleet.drop_samples_from`): `take()` drops that fraction of the state payloads on
+        `drop_from`'s key, drawn from a random generator seeded with `drop_seed`, and counts
+        them as "injected-drop". Never at sea.
+        """
         self.lease_s, self.connect_retry_s = scaled_timing(cfg, wall_time_scale)
         if queue_len < 1:
             raise ValueError(f"queue_len: must be >= 1 (got {queue_len})")
+        if not (math.isfinite(drop_fraction) and 0.0 <= drop_fraction <= 1.0):
+            raise ValueError(f"drop_fraction: must be in [0, 1] (got {drop_fraction!r})")
+        if drop_from is not None and not is_valid_id(drop_from):
+            raise ValueError(f"drop_from: not a boat id ({drop_from!r})")
+        self.drop_from = drop_from if drop_fraction > 0.0 else None
+        self.drop_fraction = drop_fraction
+        # One draw per payload on that boat's key only, so the drops depend on that boat's
+        # arrivals alone, not on the rest of the traffic.
+        self._drop_rng = random.Random(drop_seed)
         self.cfg = cfg
         self.table = table
         self.wall_time_scale = wall_time_scale
@@ -267,7 +290,15 @@ class FleetLink:
         for _ in range(len(self._rx)):
             key, payload = self._rx.popleft()
             self.counters["rx"] += 1
-            states.append((self._boat_of(key, "/state"), payload))
+            boat = self._boat_of(key, "/state")
+            if (
+                boat is not None
+                and boat == self.drop_from
+                and self._drop_rng.random() < self.drop_fraction
+            ):
+                self.counters["injected-drop"] += 1
+                continue
+            states.append((boat, payload))
         with self._overflow_lock:
             overflow, self._overflow = self._overflow, 0
         if overflow:
