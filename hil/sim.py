@@ -16,11 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.metrics import BoatTrace, compute_metrics, fence_metrics, formation_metrics
+from hil.metrics import (
+    BoatTrace,
+    compute_metrics,
+    fence_metrics,
+    formation_metrics,
+    separation_metrics,
+    time_in_state_s,
+)
 from hil.plant import Plant, PlantState
-from hil.scenario import ResolvedScenario, resolve
+from hil.scenario import ResolvedScenario, boat_speed_mps, resolve
 from hil.scoring import fence_area_of
-from onboard.core.autopilot import Autopilot
+from onboard.core.autopilot import Autopilot, TickOutput
 from onboard.core.estimate import nav_from_body_state
 from onboard.core.fence import FenceGuard, FenceInput, stopping_distance_m
 from onboard.core.formation import (
@@ -33,6 +40,8 @@ from onboard.core.formation import (
 from onboard.core.path import OffsetPath, build_path, errors, project
 from onboard.core.path import Path as Track
 from onboard.core.schema import to_plain
+from onboard.core.separation import FenceLimit, Neighbour, SeparationLayer
+from onboard.core.tick import AVOID_STATE_CODE, separation_input
 from onboard.core.vessel import VesselModel
 
 Progress = Callable[[str], None]
@@ -46,9 +55,13 @@ class RunResult:
     traces: dict[str, BoatTrace]
     extras: dict[str, dict[str, np.ndarray]]  # per boat: beta_hat, lookahead, u_ref, ...
     fence_events: list[dict[str, object]]  # layer changes: {t_s, boat, layer}
+    separation_events: list[dict[str, object]]  # what each boat said: {t_s, boat, text}
 
 
-_EXTRA_KEYS = ("beta_hat", "lookahead_m", "u_ref_mps", "psi_r_rad", "v_b_mps", "w", "s_m", "xi_m")
+_EXTRA_KEYS = (
+    "beta_hat", "lookahead_m", "u_ref_mps", "psi_r_rad", "v_b_mps", "w", "s_m", "xi_m",
+    "x_body_m", "y_body_m", "avoid", "cpa_m",
+)  # fmt: skip
 
 
 def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResult:
@@ -57,7 +70,10 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
     vessel = VesselModel(resolved.vessel)
     plant = Plant(resolved.plant, cfg.current, cfg.wind)
     reference = build_path(cfg.path)
-    own_paths: dict[str, Track] = dict.fromkeys(cfg.boats, reference)
+    own_paths: dict[str, Track] = {
+        b: build_path(spec.path) if spec.path is not None else reference
+        for b, spec in cfg.boats.items()
+    }
     members: dict[str, FormationMember] = {}
     if cfg.formation is not None:
         slots = {b: cfg.formation.slot(b) for b in cfg.boats}
@@ -70,6 +86,15 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
                 own_paths[b] = OffsetPath(reference, slots[b].lateral_m)
     area = fence_area_of(resolved)
     guards = {b: FenceGuard(area, cfg.fence) for b in cfg.boats} if area is not None else {}
+    fence_limit = FenceLimit(area.signed_distance, cfg.fence.margin_m) if area is not None else None
+    # Every boat of a fleet runs the separation layer on the others' exact, current states.
+    length_m = resolved.vessel.length_m
+    separation = {
+        b: SeparationLayer(cfg.separation, b, length_m)
+        for b in cfg.boats
+        if cfg.separation.enabled and len(cfg.boats) > 1
+    }
+    last_out: dict[str, TickOutput] = {}
     lim = cfg.autopilot.control.limits
     reverse_n = lim.max_reverse_surge_force_n or lim.max_surge_force_n or 1.0
     p = resolved.vessel
@@ -85,6 +110,7 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
     w_ref: dict[str, float] = {}
     layers: dict[str, str] = {}
     fence_events: list[dict[str, object]] = []
+    separation_events: list[dict[str, object]] = []
     cols: dict[str, dict[str, list[float]]] = {}
     for b in boats:
         ini = cfg.boats[b].initial
@@ -113,10 +139,23 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
             progress_of[b], w_ref[b] = at, at.w
         # In process the neighbours' states are exact and current (no radio in between).
         shared = {b: NeighbourState(at.s_m, at.s_dot_mps, t) for b, at in progress_of.items()}
+        fleet_view = [
+            Neighbour(
+                b,
+                t,
+                n.x_m,
+                n.y_m,
+                math.atan2(n.vg_y_mps, n.vg_x_mps),
+                math.hypot(n.vg_x_mps, n.vg_y_mps),
+                length_m,
+                not done[b],
+            )
+            for b, n in navs.items()
+        ]
         for b in boats:
             nav = navs[b]
             s = states[b]
-            u_mission = cfg.mission.speed_mps
+            u_mission = boat_speed_mps(cfg, b)
             xi = progress_of[b].s_m
             if b in members:
                 fo = members[b].speed_command(t, progress_of[b], shared, u_mission)
@@ -136,7 +175,19 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
                 if fs.layer != layers.get(b, "clear"):
                     fence_events.append({"t_s": t, "boat": b, "layer": fs.layer})
                 layers[b] = fs.layer
-            out = pilots[b].tick(nav, t, u_mission, fence_cmd)
+            sep_cmd = None
+            avoid, cpa_m = 0.0, math.nan
+            if b in separation:
+                others = [n for n in fleet_view if n.boat_id != b]
+                inp = separation_input(
+                    pilots[b], nav, u_mission, others, last_out.get(b), fence_limit, fence_cmd
+                )
+                sep = separation[b].update(t, inp)
+                sep_cmd = sep.command
+                avoid, cpa_m = AVOID_STATE_CODE[sep.state], sep.min_cpa_m
+                for text in sep.events:
+                    separation_events.append({"t_s": t, "boat": b, "text": text})
+            out = last_out[b] = pilots[b].tick(nav, t, u_mission, fence_cmd, sep_cmd)
             commands[b] = (out.surge_force_n, out.yaw_moment_nm)
             # Truth: the controller's pivot point projected orthogonally onto its own path.
             path = own_paths[b]
@@ -152,7 +203,8 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
                 ("beta_hat", out.beta_hat), ("lookahead_m", out.lookahead_m),
                 ("u_ref_mps", out.u_ref_mps), ("psi_r_rad", out.psi_r_rad),
                 ("v_b_mps", nav.v_b_mps), ("w", out.w), ("s_m", progress_of[b].s_m),
-                ("xi_m", xi),
+                ("xi_m", xi), ("x_body_m", s.x_m), ("y_body_m", s.y_m), ("avoid", avoid),
+                ("cpa_m", cpa_m),
             ):  # fmt: skip
                 c[key].append(value)
             if out.path_complete and cfg.stop_at_path_end and layers.get(b, "clear") == "clear":
@@ -180,7 +232,7 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
             **{key: np.asarray(c[key]) for key in _TRACE_KEYS}, path_x_m=px, path_y_m=py
         )
         extras[b] = {key: np.asarray(c[key]) for key in _EXTRA_KEYS}
-    return RunResult(resolved.variant, t, wall, traces, extras, fence_events)
+    return RunResult(resolved.variant, t, wall, traces, extras, fence_events, separation_events)
 
 
 _TRACE_KEYS = (
@@ -208,14 +260,26 @@ def metrics_for(resolved: ResolvedScenario, result: RunResult) -> dict[str, obje
         for b, tr in result.traces.items():
             boats_doc[b].update(fence_metrics(area, tr.x_m, tr.y_m))
         doc["fence_events"] = result.fence_events
-    if cfg.formation is not None:
-        boats = list(result.traces)
+    boats = list(result.traces)
+    boats_doc = doc["boats"]
+    assert isinstance(boats_doc, dict)
+    for b in boats:
+        boats_doc[b]["avoid_time_s"] = time_in_state_s(
+            result.traces[b].t_s, result.extras[b]["avoid"] > 0.5
+        )
+    if len(boats) > 1:
         n = min(len(result.traces[b].t_s) for b in boats)
         t = result.traces[boats[0]].t_s[:n]
-        xi = np.column_stack([result.extras[b]["xi_m"][:n] for b in boats])
-        x = np.column_stack([result.traces[b].x_m[:n] for b in boats])
-        y = np.column_stack([result.traces[b].y_m[:n] for b in boats])
-        doc["formation"] = formation_metrics(t, xi, x, y, window).to_dict()
+        x = np.column_stack([result.extras[b]["x_body_m"][:n] for b in boats])
+        y = np.column_stack([result.extras[b]["y_body_m"][:n] for b in boats])
+        formation: dict[str, object] = {}
+        if cfg.formation is not None:
+            xi = np.column_stack([result.extras[b]["xi_m"][:n] for b in boats])
+            formation = dict(formation_metrics(t, xi, x, y, window).to_dict())
+        formation.update(separation_metrics(boats, x, y))
+        doc["formation"] = formation
+        if result.separation_events:
+            doc["separation_events"] = result.separation_events
     return doc
 
 

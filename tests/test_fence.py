@@ -333,6 +333,8 @@ def test_paper_field_in_process_forms_up_inside_the_fence() -> None:
     f = m["formation"]  # type: ignore[index]
     assert f["converge_time_s"] is not None and f["converge_time_s"] <= 300.0
     assert f["along_track_rms_m"] <= 1.3
+    # Forming up from Table 3 the paths of usv1 and usv2 cross: two field-boat hulls kept.
+    assert f["min_separation_m"] >= 2 * 8.283
     for boat, b in m["boats"].items():  # type: ignore[attr-defined]
         assert b["cross_track_rms_m"] <= 1.0, boat
         assert b["heading_err_rms_deg"] <= 1.5, boat

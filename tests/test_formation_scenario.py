@@ -27,6 +27,8 @@ def test_compensated_formation_converges_and_holds(runs: dict[str, dict[str, Any
     assert f["converge_time_s"] is not None and f["converge_time_s"] <= 300.0
     assert f["along_track_rms_m"] <= 1.0
     assert f["along_track_max_m"] <= 3.0
+    # Collision avoidance (docs/separation.md): the Table 2 starts cross; two hull lengths kept.
+    assert f["min_separation_m"] >= 2 * 1.255
     for boat, b in m["boats"].items():
         assert b["cross_track_rms_m"] <= 0.6, boat
         assert b["peak_thrust_n"] <= 30.0 + 1e-9, boat

@@ -806,3 +806,32 @@ def test_own_id_and_older_samples_are_ignored() -> None:
     assert out.min_cpa_boat == "usv2" and out.min_cpa_m == pytest.approx(0.5, abs=1e-9)
     with pytest.raises(ValueError, match="own_length_m"):
         SeparationLayer(SeparationConfig(), "usv1", 0.0)
+
+
+def test_off_the_path_predictions_follow_guidance_not_the_path() -> None:
+    """Forming up: own boat 200 m west of its path (which runs north), heading north-east to
+    join it; usv2 comes from the east on a collision course with that motion. Predicted along
+    the path's course from the point on the path, nothing would be in the way."""
+
+    def encounter(cross_track_m: float) -> SeparationOutput:
+        layer = SeparationLayer(SeparationConfig(), "usv1", PAPER_L_M)
+        heading = math.radians(45.0)
+        # Both reach (20, 20) at 14.1 s.
+        other = Neighbour("usv2", 0.0, 20.0, 48.3, math.radians(-90.0), 2.0, PAPER_L_M)
+        return layer.update(
+            0.0,
+            SeparationInput(
+                nav_at(0.0, 0.0, heading, 2.0),
+                heading,  # guidance's heading towards the path
+                2.0,
+                [other],
+                path_course_rad=0.0,
+                cross_track_m=cross_track_m,
+                r_max_rad_s=0.275,
+            ),
+        )
+
+    far = encounter(-200.0)
+    assert far.state == "avoiding" and far.avoiding == "usv2"
+    # The same geometry read as on the path: the path's course hides the encounter.
+    assert encounter(0.0).state == "clear"

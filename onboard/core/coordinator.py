@@ -35,6 +35,8 @@ from onboard.core.path import Path
 from onboard.core.peer_codec import PeerSample, StatusFlags
 from onboard.core.peer_table import PeerTable
 
+# Below this ground speed the published course is the hull's heading (docs/design.md §4.2).
+COURSE_MIN_SPEED_MPS = 0.5
 _NOT_IN_FORMATION = StatusFlags.FAILSAFE | StatusFlags.PATH_COMPLETE
 _MAX_AGE_SAMPLES = 200_000
 
@@ -158,8 +160,15 @@ class Coordinator:
             at = self.progress(nav)
             s, s_dot = at.s_m, at.s_dot_mps
             lat, lon = self.frame.to_geodetic(nav.x_m, nav.y_m)
-            heading = math.atan2(math.sin(nav.psi_rad), math.cos(nav.psi_rad)) % (2 * math.pi)
             speed = math.hypot(nav.vg_x_mps, nav.vg_y_mps)
+            # Course over ground, what a neighbour's separation layer extrapolates along
+            # (docs/design.md §4.2); at a standstill it has no direction: the hull's heading.
+            course = (
+                math.atan2(nav.vg_y_mps, nav.vg_x_mps)
+                if speed >= COURSE_MIN_SPEED_MPS
+                else nav.psi_rad
+            )
+            heading = math.atan2(math.sin(course), math.cos(course)) % (2 * math.pi)
         return PeerSample(
             fleet_id=self.table.fleet_id,
             boat_id=self.boat_id,

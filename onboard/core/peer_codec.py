@@ -25,7 +25,7 @@ Layout, version 1 (little-endian, 64..124 bytes):
     +28     4     f32    s_dot_mps    its rate [m/s]
     +32     8     f64    lat_deg      WGS-84 latitude [deg]
     +40     8     f64    lon_deg      WGS-84 longitude [deg]
-    +48     4     f32    heading_rad  course-over-ground heading of the hull [rad]
+    +48     4     f32    heading_rad  course over ground (hull heading at a standstill) [rad]
     +52     4     f32    speed_mps    ground speed [m/s]
     +56     1     u8     flags        StatusFlags; unknown bits are rejected
 

@@ -519,6 +519,7 @@ class SeparationLayer:
         self._t_last_s: float | None = None
         self._last_data_s: float | None = None
         self._blind = False
+        self._off_path = False  # predictions from the boat along guidance's heading (§2)
         self._offset_rad = 0.0
         self._cap_mps: float | None = None
         self._plan: _Plan | None = None
@@ -608,7 +609,7 @@ class SeparationLayer:
                 self._stale.discard(boat)
 
     def _view(
-        self, t_s: float, inp: SeparationInput, path_dir: complex, events: list[str]
+        self, t_s: float, inp: SeparationInput, path_dir: complex, e_m: float, events: list[str]
     ) -> _View:
         """Every track extrapolated to now, relative to us (§2), with its radius (§3)."""
         cfg = self.cfg
@@ -628,11 +629,10 @@ class SeparationLayer:
         if len(ids) and (self._stale or age.max() > cfg.stale_after_s):
             self._age_tracks(t_s, events)
             if self._static_dirty:
-                return self._view(t_s, inp, path_dir, events)
+                return self._view(t_s, inp, path_dir, e_m, events)
         v = a[:, 1]
         p = a[:, 0] + v * age - complex(nav.x_m, nav.y_m)
         r_safe = self._static_r0 + cfg.uncertainty_growth_mps * np.maximum(age, 0.0)
-        e_m = 0.0 if inp.path_course_rad is None or inp.fence_commanding else inp.cross_track_m
         # Our point on the path is e_m to port of us (the path's starboard normal is i * dir).
         q = p if e_m == 0.0 else p + 1j * path_dir * e_m
         return _View(ids, p, q, v, r_safe, self._static_man)
@@ -653,13 +653,13 @@ class SeparationLayer:
         r_max = inp.r_max_rad_s if inp.r_max_rad_s is not None else cfg.turn_rate_rad_s
         r_turn = max(cfg.turn_rate_share * r_max, 1e-3)
         accel = max(inp.accel_limit_mps2, 1e-3)
-        chi_ref = self._reference_course(inp)
+        chi_ref, e_m = self._reference(inp)
         path_dir = complex(math.cos(chi_ref), math.sin(chi_ref))
         v_act = complex(nav.vg_x_mps, nav.vg_y_mps)
         v_nom = u_d * path_dir + complex(nav.current_x_mps, nav.current_y_mps)  # §2
         horizon = cfg.horizon_for(max(abs(v_act), abs(v_nom)), r_turn, accel)
 
-        view = self._view(t_s, inp, path_dir, events)
+        view = self._view(t_s, inp, path_dir, e_m, events)
         n = len(view.ids)
         # Along our actual motion for the record, along the nominal one for the decision (§7).
         both_c, both_t = _cpa_complex(
@@ -750,12 +750,21 @@ class SeparationLayer:
             replanned=replanned,
         )
 
-    @staticmethod
-    def _reference_course(inp: SeparationInput) -> float:
-        """The course candidates are offsets from: the path's, or the fence's heading (§5)."""
+    def _reference(self, inp: SeparationInput) -> tuple[float, float]:
+        """(course the predictions and the candidates run along, cross-track offset they start
+        from) (§2, §5). Near the path: the path's course from our point on the path, which
+        the line-of-sight transients do not swing. Off it (forming up, rejoining, more than a
+        safe distance out) the path's course says nothing about where the boat goes: guidance's
+        heading from the boat itself. Under a fence command: the fence's heading. Which of the
+        two is decided only while no encounter is on (§7): the avoidance's own offset takes the
+        boat off its path, and switching the prediction then would make the encounter flicker."""
         if inp.fence_commanding or inp.path_course_rad is None:
-            return inp.psi_d_rad
-        return inp.path_course_rad
+            return inp.psi_d_rad, 0.0
+        if not self._threats:
+            self._off_path = abs(inp.cross_track_m) > self._base_radius_m(None)
+        if self._off_path:
+            return inp.psi_d_rad, 0.0
+        return inp.path_course_rad, inp.cross_track_m
 
     def _rate_limit_cap(
         self, cap_target: float | None, u_d: float, u_now: float, step_mps: float

@@ -185,6 +185,7 @@ def separation_input(
         u_d_mps=fence_cmd.u_mps if fence_cmd is not None else u_d_mps,
         neighbours=neighbours,
         path_course_rad=autopilot.path_tangent_rad(),
+        cross_track_m=last_control.y_e_m if last_control is not None else 0.0,
         r_max_rad_s=autopilot.budget.r_max(nav.u_mps),
         accel_limit_mps2=autopilot.cfg.control.accel_limit_mps2,
         fence=fence,
