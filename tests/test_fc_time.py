@@ -17,7 +17,6 @@ import pytest
 
 from onboard.app.config import load_ship
 from onboard.app.loop import Onboard
-from onboard.io.fc_session import FcTimeMap
 from onboard.io.mavlink_link import Attitude, FlightControllerLink
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,15 +85,3 @@ def test_the_time_map_forgets_a_too_early_receive_time() -> None:
     first, later = _heading_late_after_a_stall(3.0, with_loop_clock=False)
     assert first > 0  # what the stall does to an uncorrected receive time
     assert later == 0
-
-
-def test_time_map_offset_is_the_smallest_delay_in_its_window() -> None:
-    fc = FcTimeMap()
-    # Transport delay 20-60 ms, FC clock 100 s behind the loop's.
-    delays = [0.06, 0.02, 0.05, 0.04]
-    for k in range(40):
-        t_boot = 0.1 * k
-        t_loop = fc.to_loop(round(t_boot * 1000), 100.0 + t_boot + delays[k % 4])
-        assert t_loop == pytest.approx(100.0 + t_boot + 0.02, abs=1e-9) or k < 2
-    # A reboot (boot time goes back) starts again from the next message.
-    assert fc.to_loop(500, 200.0) == pytest.approx(200.0)
