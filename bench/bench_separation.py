@@ -12,18 +12,19 @@ begins or ends; its ticks are also reported on their own. Baselines in the same 
 CPA loop over the 19 boats (the prediction alone, scalar Python), and the same loop through the
 layer with `enabled: false` (tracks, extrapolation and the recorded CPA, no encounters, no
 search). Target on this machine: <= 100 us median per tick.
-Usage: `python -m bench.bench_separation`.
+Usage: `python -m bench.bench_separation [--json PATH]`.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import random
 import statistics
 import sys
 import time
 
-from bench.table import print_table
+from bench.table import Row, print_table, write_json
 from onboard.core.estimate import NavState
 from onboard.core.separation import (
     Neighbour,
@@ -116,27 +117,31 @@ def _run(cfg: SeparationConfig, seed: int) -> tuple[list[float], list[float], li
     return layer_us, plain_us, replan_us, searched
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    args = parser.parse_args(argv)
     on, plain, replan, searched = _run(SeparationConfig(), seed=1)
     off, _, _, _ = _run(SeparationConfig(enabled=False), seed=1)
     on.sort()
     med = statistics.median(on)
     p99 = on[int(0.99 * len(on))]
-    ok = print_table(
-        [
-            ("separation tick median [us] (19 others, 4 threats)", med, ("<=", 100.0)),
-            ("separation tick p99 [us]", p99, None),
-            ("  ticks with a resolution [%]", 100.0 * searched / len(on), None),
-            ("  ticks that re-planned (<= 4 Hz) [%]", 100.0 * len(replan) / len(on), None),
-            ("  re-planning tick median [us]", statistics.median(replan), None),
-            ("  baseline: layer disabled, median [us]", statistics.median(off), None),
-            (
-                "  baseline: plain CPA loop over 19 boats, median [us]",
-                statistics.median(plain),
-                None,
-            ),
-        ]
-    )
+    rows: list[Row] = [
+        ("separation tick median [us] (19 others, 4 threats)", med, ("<=", 100.0)),
+        ("separation tick p99 [us]", p99, None),
+        ("  ticks with a resolution [%]", 100.0 * searched / len(on), None),
+        ("  ticks that re-planned (<= 4 Hz) [%]", 100.0 * len(replan) / len(on), None),
+        ("  re-planning tick median [us]", statistics.median(replan), None),
+        ("  baseline: layer disabled, median [us]", statistics.median(off), None),
+        (
+            "  baseline: plain CPA loop over 19 boats, median [us]",
+            statistics.median(plain),
+            None,
+        ),
+    ]
+    ok = print_table(rows)
+    if args.json:
+        write_json(args.json, "bench_separation", rows, ok)
     print("targets met" if ok else "TARGETS MISSED")
     return 0 if ok else 1
 

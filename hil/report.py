@@ -46,6 +46,12 @@ SIM_RUNS: tuple[tuple[str, tuple[str, ...] | None], ...] = (
     # The rig-only variants (rogue publisher, process faults) are the same as `compensated` here.
     ("paper-formation", ("compensated", "uncompensated")),
     ("fence-current", None),
+    ("paper-field", ("recommended",)),
+    # Collision avoidance (docs/separation.md): each encounter with the layer on and off.
+    ("crossing", ("avoid", "off")),
+    ("head-on", ("avoid", "off")),
+    ("overtaking", ("avoid", "off")),
+    ("swap", ("avoid", "off")),
 )
 
 #: `usv-hil rig` runs (real processes on the rig clock), with `--rig`.
@@ -55,6 +61,8 @@ RIG_RUNS: tuple[tuple[str, tuple[str, ...] | None], ...] = (
     ("fence-current", None),
     ("paper-field", ("recommended",)),
     ("paper-field-fence", None),
+    ("crossing", ("avoid", "avoid-lossy")),
+    ("swap", ("avoid-lossy",)),
 )
 
 #: Benchmarks (module, extra arguments), with `--bench`.
@@ -63,6 +71,7 @@ BENCH_RUNS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("bench.bench_fence", ()),
     ("bench.bench_onboard", ()),
     ("bench.bench_fleet", ()),
+    ("bench.bench_separation", ()),
 )
 
 # ---------------------------------------------------------------------------- thresholds
@@ -117,6 +126,7 @@ _LABELS: dict[str, tuple[str, str]] = {
     "formation.along_track_rms_m": ("along-track RMS", "m"),
     "formation.along_track_max_m": ("along-track max", "m"),
     "formation.min_separation_m": ("min separation", "m"),
+    "avoid_time_s": ("avoiding", "s"),
 }
 
 _NOISY = (
@@ -145,6 +155,13 @@ _FIELD = (
     *_FENCE_INSIDE,
 )
 
+# Two hull lengths between body origins with avoidance; closer than one without it.
+_PAPER_HULL_M = 1.255
+_FIELD_HULL_M = 8.283
+_APART: tuple[Check, ...] = (Check("formation.min_separation_m", ">=", 2 * _PAPER_HULL_M),)
+_COLLIDE: tuple[Check, ...] = (Check("formation.min_separation_m", "<=", _PAPER_HULL_M),)
+_ENCOUNTER: dict[str, tuple[Check, ...]] = {"avoid": _APART, "avoid-lossy": _APART, "off": _COLLIDE}
+
 #: Per (kind, scenario): variant -> checks ("*": every variant). Where the tests set them.
 THRESHOLDS: dict[tuple[str, str], dict[str, tuple[Check, ...]]] = {
     ("sim", "paper-straight"): {
@@ -168,12 +185,22 @@ THRESHOLDS: dict[tuple[str, str], dict[str, tuple[Check, ...]]] = {
     ("sim", "paper-straight-mismatch"): {
         "*": (Check("settle_time_s", "present"), Check("cross_track_rms_m", "<=", 0.05)),
     },
-    ("sim", "paper-formation"): {"compensated": _FORMATION},
+    ("sim", "paper-formation"): {"compensated": (*_FORMATION, *_APART)},
+    ("sim", "crossing"): _ENCOUNTER,
+    ("sim", "head-on"): _ENCOUNTER,
+    ("sim", "overtaking"): _ENCOUNTER,
+    ("sim", "swap"): _ENCOUNTER,
+    ("rig", "crossing"): _ENCOUNTER,
+    ("rig", "swap"): _ENCOUNTER,
     ("sim", "fence-current"): {
         "*": (*_FENCE_INSIDE, Check("peak_thrust_n", "<=", 20.0), Check("peak_torque_nm", "<=", 20))
     },
     ("sim", "paper-field"): {
-        "recommended": (Check("formation.converge_time_s", "<=", 300), *_FIELD)
+        "recommended": (
+            Check("formation.converge_time_s", "<=", 300),
+            *_FIELD,
+            Check("formation.min_separation_m", ">=", 2 * _FIELD_HULL_M),
+        )
     },
     ("rig", "hil-straight"): {
         "noisy": _NOISY,
@@ -188,11 +215,13 @@ THRESHOLDS: dict[tuple[str, str], dict[str, tuple[Check, ...]]] = {
         ),
     },
     ("rig", "paper-formation"): {
-        "compensated": _FORMATION,
-        "compensated-rogue": (*_FORMATION, Check("fallbacks", "<=", 1.0)),
+        "compensated": (*_FORMATION, *_APART),
+        "compensated-rogue": (*_FORMATION, *_APART, Check("fallbacks", "<=", 1.0)),
     },
     ("rig", "fence-current"): {"*": _FENCE_INSIDE},
-    ("rig", "paper-field"): {"recommended": _FIELD},
+    ("rig", "paper-field"): {
+        "recommended": (*_FIELD, Check("formation.min_separation_m", ">=", 2 * _FIELD_HULL_M))
+    },
     ("rig", "paper-field-fence"): {"*": _FENCE_INSIDE},
 }
 
@@ -395,6 +424,8 @@ def fmt(value: object) -> str:
         return "-"
     if isinstance(value, bool):
         return "yes" if value else "no"
+    if isinstance(value, list):
+        return "-".join(str(v) for v in value)  # a pair of boats
     if isinstance(value, int):
         return str(value)
     if isinstance(value, float):
@@ -422,12 +453,14 @@ _OPTIONAL_BOAT_COLUMNS: tuple[tuple[str, str], ...] = (
     ("fence_breaches", "breaches"),
     ("peer_rej", "peer rejected"),
     ("fallbacks", "fallbacks"),
+    ("avoid_time_s", "avoiding [s]"),
 )
 _FORMATION_COLUMNS: tuple[tuple[str, str], ...] = (
     ("converge_time_s", "converge [s]"),
     ("along_track_rms_m", "along-track RMS [m]"),
     ("along_track_max_m", "along-track max [m]"),
     ("min_separation_m", "min separation [m]"),
+    ("min_separation_pair", "closest pair"),
 )
 
 
@@ -587,6 +620,10 @@ _SCENARIO_ORDER = (
     "fence-current",
     "paper-field",
     "paper-field-fence",
+    "crossing",
+    "head-on",
+    "overtaking",
+    "swap",
 )
 
 
