@@ -41,9 +41,11 @@ __all__ = [
     "forces_from_outputs",
 ]
 
-# NAMED_VALUE_FLOAT names the onboard side sends that the truth records carry (latest value).
+# NAMED_VALUE_FLOAT names the onboard side sends that the truth records carry (latest value);
+# "cpa" and "avoid" are the separation layer's (smallest predicted CPA in m, -1 without another
+# boat; 0 clear, 1 avoiding, 2 blind), from which the rig scores the time spent avoiding.
 TRACKED_VALUES: tuple[str, ...] = (
-    "psi_d", "u_c", "xte", "u_ref", "state", "peer_rej", "fallbacks", "nbrs",
+    "psi_d", "u_c", "xte", "u_ref", "state", "peer_rej", "fallbacks", "nbrs", "cpa", "avoid",
 )  # fmt: skip
 
 TRUTH_COLUMNS: tuple[str, ...] = (

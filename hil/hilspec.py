@@ -13,6 +13,7 @@ Ignored by `usv-hil sim` (the in-process simulator calls the control tick direct
       faults:
         - {kind: telemetry_stop, start_s: 60, duration_s: 5}
         - {kind: corrupt_bytes, probability: 0.01, burst_rate_hz: 0.5, burst_bytes: 64}
+      peer_drop: {boat: usv2, fraction: 0.2, seed: 1}   # `usv-hil rig`, a fleet only
 """
 
 from __future__ import annotations
@@ -24,10 +25,11 @@ from hil.faults import FaultSpec
 from hil.fc_emulator import EmulatorConfig
 from hil.sensors import SensorConfig
 from onboard.core.geo import GeoDatum
+from onboard.core.peer_codec import is_valid_id
 from onboard.core.schema import integer, num
 from onboard.core.thrusters import ThrusterConfig, ThrusterKind
 
-__all__ = ["EmulatorSpec", "HilSpec", "ProcessFault"]
+__all__ = ["EmulatorSpec", "HilSpec", "PeerDrop", "ProcessFault"]
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,21 @@ class ProcessFault:
 
 
 @dataclass(frozen=True)
+class PeerDrop:
+    """A lossy radio from one boat: every other boat's `usv-onboard` drops this fraction of that
+    boat's state samples before its tick sees them (seeded, so a run repeats). The rig writes it
+    into the other boats' ship files as `fleet.drop_samples_from`, a bench-only fault."""
+
+    boat: str
+    fraction: float = num(gt=0.0, max=1.0)
+    seed: int = integer(default=0, min=0)
+
+    def __post_init__(self) -> None:
+        if not is_valid_id(self.boat):
+            raise ValueError(f"boat: not a boat id like 'usv2' ({self.boat!r})")
+
+
+@dataclass(frozen=True)
 class HilSpec:
     """Bench settings of one scenario; the scenario's x, y are NED metres about ``datum``."""
 
@@ -89,6 +106,8 @@ class HilSpec:
     emulator: EmulatorSpec = field(default_factory=EmulatorSpec)
     faults: tuple[FaultSpec, ...] = ()
     process_faults: tuple[ProcessFault, ...] = ()  # `usv-hil rig` only
-    # `usv-hil rig` with a formation: a rogue process publishing garbage, wrong-version, NaN,
+    # `usv-hil rig` with a fleet: a rogue process publishing garbage, wrong-version, NaN,
     # replayed and wrong-boat samples on the fleet's keys for the whole run (0 = none).
     rogue_rate_hz: float = num(default=0.0, min=0.0, max=500.0, unit="Hz")
+    # `usv-hil rig` with a fleet: the receiving boats lose a share of one boat's samples.
+    peer_drop: PeerDrop | None = None

@@ -1,11 +1,12 @@
 """`usv-hil rig`: the real processes on the bench: one emulator, one `usv-onboard` per boat.
 
 The rig writes a ship file per boat (the boat's pty, the rig clock, the scenario's controller
-settings), starts `usv-hil serve` and then each `usv-onboard` as separate processes, injects the
-process faults the scenario names (SIGKILL, SIGSTOP/SIGCONT, restart) at simulated times, and
-stops everything cleanly: children get SIGTERM, then SIGKILL after a grace period, and die with
-the rig if the rig itself dies (PR_SET_PDEATHSIG). `usv-onboard` gets nothing from the simulator
-but MAVLink bytes and the clock; metrics come only from the emulator's truth records.
+settings; for a fleet, a shared fleet file and Zenoh on loopback), starts `usv-hil serve` and
+then each `usv-onboard` as separate processes, injects the process faults the scenario names
+(SIGKILL, SIGSTOP/SIGCONT, restart) at simulated times, and stops everything cleanly: children
+get SIGTERM, then SIGKILL after a grace period, and die with the rig if the rig itself dies
+(PR_SET_PDEATHSIG). `usv-onboard` gets nothing from the simulator but MAVLink bytes and the
+clock; metrics come only from the emulator's truth records.
 
 This module runs a variant from start to metrics; what it runs with lives beside it: the child
 processes and process faults in :mod:`hil.procs`, the files each process gets in
@@ -31,12 +32,14 @@ from hil.scenario import ResolvedScenario, resolve
 from hil.scoring import load_truth, score_truth, trace_from_truth, xi_from_truth
 from hil.serve import with_speed
 from hil.shipfiles import (
+    check_rig_scenario,
     fleet_file_for,
     fleet_id_of,
+    fleet_sections_for,
     free_tcp_ports,
+    is_fleet,
     ship_file_for,
     write_resolved_scenario,
-    zenoh_endpoints,
 )
 from onboard.core.schema import ConfigError, to_plain
 from onboard.io.clock import SharedClock
@@ -45,6 +48,7 @@ from onboard.io.clock import SharedClock
 # import the rig's helpers from here (process handling, ship files and scoring live in
 # hil.procs, hil.shipfiles and hil.scoring).
 __all__ = [
+    "fleet_counters_of",
     "load_truth",
     "rig_main",
     "run_variant",
@@ -72,14 +76,16 @@ def run_variant(
     boats = list(cfg.boats)
     fleet_sections: dict[str, dict[str, Any]] = {}
     endpoints: list[str] = []
-    if cfg.formation is not None:
+    check_rig_scenario(r)
+    fleet = is_fleet(cfg)
+    if fleet:
+        # Every boat of a fleet is on Zenoh: a formation's for the speed law, and every fleet's
+        # for the separation layer (docs/fleet.md).
         fleet_path = out_dir / "fleet.yaml"
         fleet_path.write_text(yaml.safe_dump(fleet_file_for(r), sort_keys=False))
-        zenoh = zenoh_endpoints(boats, free_tcp_ports(len(boats)))
-        extra_zenoh = (r.raw.get("onboard") or {}).get("fleet", {}).get("zenoh", {})
+        fleet_sections = fleet_sections_for(r, fleet_path, free_tcp_ports(len(boats)))
         for b in boats:
-            fleet_sections[b] = {"file": str(fleet_path), "zenoh": {**extra_zenoh, **zenoh[b]}}
-            endpoints += zenoh[b]["listen"]
+            endpoints += fleet_sections[b]["zenoh"]["listen"]
     for boat in cfg.boats:
         ship = ship_file_for(r, boat, link_dir, clock_path, records, fleet_sections.get(boat))
         ship_path = out_dir / f"ship_{boat}.yaml"
@@ -105,12 +111,13 @@ def run_variant(
         )
         for b, p in ships.items()
     }
+    key_prefix = fleet_sections[boats[0]]["zenoh"].get("key_prefix", "usv") if fleet else "usv"
     rogue_argv = [
         sys.executable, "-m", "hil.rogue", "--fleet", fleet_id_of(r), "--boats", ",".join(boats),
         "--connect", ",".join(endpoints), "--rate-hz", str(cfg.hil.rogue_rate_hz),
-        "--duration-s", "86400", "--seed", str(cfg.hil.seed),
+        "--duration-s", "86400", "--seed", str(cfg.hil.seed), "--key-prefix", str(key_prefix),
     ]  # fmt: skip
-    with_rogue = cfg.hil.rogue_rate_hz > 0.0 and cfg.formation is not None
+    with_rogue = cfg.hil.rogue_rate_hz > 0.0 and fleet
     rogue = Child("rogue", rogue_argv, out_dir / "rogue.log") if with_rogue else None
     wall0 = time.monotonic()
     events: list[dict[str, Any]] = []
@@ -163,6 +170,12 @@ def run_variant(
     if serve_code != 0:
         raise RuntimeError(f"rig: usv-hil serve exited with {serve_code}; see {serve.log_path}")
     scores = score_truth(r, out_dir, events)
+    drop = cfg.hil.peer_drop
+    if drop is not None:
+        for b, child in onboards.items():
+            if b != drop.boat:
+                counts = fleet_counters_of(child.log_path)
+                scores.boats[b]["injected_drops"] = int(counts.get("link_injected-drop", 0))
     serve_stats = (
         json.loads((out_dir / "serve.json").read_text())
         if (out_dir / "serve.json").exists()
@@ -186,6 +199,26 @@ def run_variant(
     }
 
 
+def fleet_counters_of(log_path: Path) -> dict[str, float]:
+    """The fleet counters a `usv-onboard` logs at exit ("fleet counters {json}"), summed over
+    its runs (a restarted process logs its own, counted from zero)."""
+    total: dict[str, float] = {}
+    if not log_path.exists():
+        return total
+    for line in log_path.read_text(errors="replace").splitlines():
+        _, sep, tail = line.partition("fleet counters ")
+        if not sep:
+            continue
+        try:
+            counts = json.loads(tail)
+        except ValueError:
+            continue
+        for key, value in counts.items():
+            if isinstance(value, int | float) and not key.startswith("peer_age"):
+                total[key] = total.get(key, 0.0) + float(value)
+    return total
+
+
 def rig_main(
     scenario: str,
     out: str,
@@ -197,6 +230,8 @@ def rig_main(
         resolved = resolve(scenario, variant)
         if speed is not None:
             resolved = [with_speed(r, speed) for r in resolved]
+        for r in resolved:
+            check_rig_scenario(r)
     except ConfigError as exc:
         print(f"usv-hil: config error: {exc}", file=sys.stderr)
         return 2

@@ -1,10 +1,12 @@
 """Scoring a run from the truth only: the emulator's truth records, the fence, the formation.
 
 `usv-hil rig` scores each boat from ``truth_<boat>.csv`` (written by `usv-hil serve`, the plant's
-body-origin state) at the controller's pivot point, with the same figures of merit as the
-in-process simulator (:mod:`hil.metrics`); `usv-hil sim` and the rig share :func:`fence_area_of`
-so both score the fence against the same area. Nothing here reads what an onboard process
-believes, except the counters it reports over MAVLink (NAMED_VALUE_FLOAT) into the truth rows.
+body-origin state) at the controller's pivot point against the boat's own path, with the same
+figures of merit as the in-process simulator (:mod:`hil.metrics`); `usv-hil sim` and the rig
+share :func:`fence_area_of` so both score the fence against the same area. A run of several
+boats adds the closest approach between body origins (docs/rig.md) and each boat's time spent
+avoiding. Nothing here reads what an onboard process believes, except what it reports over
+MAVLink (NAMED_VALUE_FLOAT: counters, the separation layer's state) into the truth rows.
 """
 
 from __future__ import annotations
@@ -23,8 +25,10 @@ from hil.metrics import (
     fence_metrics,
     formation_errors,
     formation_metrics,
+    separation_metrics,
+    time_in_state_s,
 )
-from hil.scenario import ResolvedScenario
+from hil.scenario import ResolvedScenario, boat_path_spec, boat_speed_mps
 from onboard.app.files import build_fence_area
 from onboard.core.fence import AllowedArea
 from onboard.core.formation import along_track
@@ -61,8 +65,9 @@ def load_truth(path: Path) -> dict[str, np.ndarray]:
 
 
 def own_path_of(r: ResolvedScenario, boat: str) -> Track:
-    """The path a boat follows: the reference, or its formation slot's offset of it."""
-    reference = build_path(r.config.path)
+    """The path a boat follows: its own (a fleet without formation), the scenario's, or its
+    formation slot's offset of the reference."""
+    reference = build_path(boat_path_spec(r.config, boat))
     formation = r.config.formation
     lateral = 0.0 if formation is None else formation.slot(boat).lateral_m
     return OffsetPath(reference, lateral) if lateral else reference
@@ -90,7 +95,8 @@ def trace_from_truth(
     T_u = np.array([f[0] for f in forces])
     T_r = np.array([f[1] for f in forces])
     u_c = truth.get("u_c", np.full_like(psi, np.nan))
-    u_ref = np.where(np.isfinite(u_c), u_c, r.config.mission.speed_mps)
+    u_d = boat_speed_mps(r.config, boat) if boat is not None else r.config.mission.speed_mps
+    u_ref = np.where(np.isfinite(u_c), u_c, u_d)
     psi_d = truth.get("psi_d", np.full_like(psi, np.nan))
     psi_d = np.where(np.isfinite(psi_d), psi_d, psi)  # before the first report: no error
     px, py = path.sample(400)
@@ -174,12 +180,18 @@ def recovery_times(
     return out
 
 
+# NAMED_VALUE_FLOAT "avoid" is 0 clear, 1 avoiding, 2 blind: above this the boat was not clear.
+_AVOID_ACTIVE = 0.5
+
+
 @dataclass(frozen=True)
 class RigScores:
     """A rig run's figures: per boat (path following, fence, counters) and for the fleet."""
 
     boats: dict[str, dict[str, Any]]
-    formation: dict[str, Any] | None  # None without a formation
+    # A formation's figures, and for every run of several boats the closest approach
+    # (min_separation_m, min_separation_pair); None for a lone boat.
+    formation: dict[str, Any] | None
 
 
 def score_truth(r: ResolvedScenario, out_dir: Path, events: list[dict[str, Any]]) -> RigScores:
@@ -191,31 +203,47 @@ def score_truth(r: ResolvedScenario, out_dir: Path, events: list[dict[str, Any]]
     """
     cfg = r.config
     boats = list(cfg.boats)
+    fleet = len(boats) > 1
     per_boat: dict[str, Any] = {}
     traces = {}
+    truths = {}
     window = (cfg.steady_start_s, cfg.steady_end_s)
     for b in cfg.boats:
-        truth = load_truth(out_dir / f"truth_{b}.csv")
+        truth = truths[b] = load_truth(out_dir / f"truth_{b}.csv")
         trace = traces[b] = trace_from_truth(r, truth, b)
         trace.to_csv(out_dir / f"{r.variant}_{b}.csv")
         per_boat[b] = compute_metrics(trace, cfg.settle_band_m, window).to_dict()
-        if cfg.formation is not None:
+        if fleet:
             # Reported by each usv-onboard over MAVLink (NAMED_VALUE_FLOAT), counted across
             # restarts (a restarted process starts its counters from zero).
             for name in ("peer_rej", "fallbacks"):
                 per_boat[b][name] = _cumulative(truth.get(name, np.zeros(1)))
+            # Avoiding or blind (the separation layer's "avoid" report), zero-order hold.
+            avoid = np.nan_to_num(truth.get("avoid", np.zeros_like(truth["t_s"])), nan=0.0)
+            per_boat[b]["avoid_time_s"] = time_in_state_s(truth["t_s"], avoid > _AVOID_ACTIVE)
     area = fence_area_of(r)
     if area is not None:
         for b, tr in traces.items():
             per_boat[b].update(fence_metrics(area, tr.x_m, tr.y_m))
     formation: dict[str, Any] | None = None
-    if cfg.formation is not None:
+    if fleet:
         n = min(len(tr.t_s) for tr in traces.values())
         t = traces[boats[0]].t_s[:n]
-        xi = np.column_stack([xi_from_truth(r, b, traces[b])[:n] for b in boats])
-        x = np.column_stack([traces[b].x_m[:n] for b in boats])
-        y = np.column_stack([traces[b].y_m[:n] for b in boats])
-        live = live_mask(t, boats, events)
-        formation = dict(formation_metrics(t, xi, x, y, window, live).to_dict())
-        formation["recovery"] = recovery_times(t, xi, live, events)
+        formation = {}
+        if cfg.formation is not None:
+            xi = np.column_stack([xi_from_truth(r, b, traces[b])[:n] for b in boats])
+            x = np.column_stack([traces[b].x_m[:n] for b in boats])
+            y = np.column_stack([traces[b].y_m[:n] for b in boats])
+            live = live_mask(t, boats, events)
+            formation.update(formation_metrics(t, xi, x, y, window, live).to_dict())
+            formation["recovery"] = recovery_times(t, xi, live, events)
+        # The closest approach between body origins (the truth's x_m, y_m, not the pivot points
+        # the path figures use), as docs/rig.md defines min_separation_m.
+        formation.update(
+            separation_metrics(
+                boats,
+                np.column_stack([truths[b]["x_m"][:n] for b in boats]),
+                np.column_stack([truths[b]["y_m"][:n] for b in boats]),
+            )
+        )
     return RigScores(per_boat, formation)

@@ -1,9 +1,12 @@
 """The files `usv-hil rig` writes for its processes: the resolved scenario, fleet and ship files.
 
 Each boat's `usv-onboard` gets a ship file in the same format as at sea (its pty as the flight
-controller link, the rig clock, the scenario's controller settings); a formation adds one fleet
-file every boat shares and each boat's Zenoh endpoints on loopback. `usv-hil serve` gets the
-variant as the rig resolved it, as a scenario file of its own.
+controller link, the rig clock, the scenario's controller settings). A fleet (a formation, or
+several boats without one) adds one fleet file every boat shares and each boat's Zenoh endpoints
+on loopback: a formation's fleet file holds the reference path and the slots, a fleet without a
+formation lists its boats and each ship file gives the boat's own path and mission. Every fleet
+file carries the scenario's `separation:` (docs/fleet.md). `usv-hil serve` gets the variant as
+the rig resolved it, as a scenario file of its own.
 """
 
 from __future__ import annotations
@@ -15,14 +18,18 @@ from typing import Any
 
 import yaml
 
-from hil.scenario import ResolvedScenario
-from onboard.core.schema import to_plain
+from hil.scenario import ResolvedScenario, ScenarioConfig, boat_path_spec, boat_speed_mps
+from onboard.core.path import PathSpec
+from onboard.core.schema import ConfigError, to_plain
 from onboard.io.clock import ack_path_for
 
 __all__ = [
+    "check_rig_scenario",
     "fleet_file_for",
     "fleet_id_of",
+    "fleet_sections_for",
     "free_tcp_ports",
+    "is_fleet",
     "ship_file_for",
     "write_resolved_scenario",
     "zenoh_endpoints",
@@ -63,16 +70,66 @@ def fleet_id_of(r: ResolvedScenario) -> str:
     return r.config.name[:31]
 
 
-def fleet_file_for(r: ResolvedScenario) -> dict[str, Any]:
-    """The fleet file every boat shares: reference path, u_d, slots, graph, gains."""
+def is_fleet(cfg: ScenarioConfig) -> bool:
+    """A fleet over Zenoh: a formation, or several boats sharing their states for separation."""
+    return cfg.formation is not None or len(cfg.boats) > 1
+
+
+def check_rig_scenario(r: ResolvedScenario) -> None:
+    """The rig-only settings that need the whole scenario (ConfigError naming the key)."""
     cfg = r.config
-    return {
+    drop = cfg.hil.peer_drop
+    if drop is None:
+        return
+    if not is_fleet(cfg):
+        raise ConfigError(str(r.source), "hil.peer_drop", "a lone boat has no peers to drop")
+    if drop.boat not in cfg.boats:
+        known = ", ".join(cfg.boats)
+        raise ConfigError(
+            str(r.source), "hil.peer_drop.boat", f"unknown boat {drop.boat!r} (boats: {known})"
+        )
+
+
+def _path_plain(spec: PathSpec) -> dict[str, Any]:
+    return {"waypoints": [list(p) for p in spec.waypoints], "kind": spec.kind}
+
+
+def fleet_file_for(r: ResolvedScenario) -> dict[str, Any]:
+    """The fleet file every boat shares: datum, u_d and separation, and a formation's reference
+    path, slots, graph and gains, or a fleet without one's list of boats."""
+    cfg = r.config
+    raw_sep = r.raw.get("separation")
+    fleet: dict[str, Any] = {
         "fleet_id": fleet_id_of(r),
         "datum": to_plain(cfg.hil.datum),
-        "path": {"waypoints": [list(p) for p in cfg.path.waypoints], "kind": cfg.path.kind},
         "mission": {"speed_mps": cfg.mission.speed_mps},
-        "formation": r.raw["formation"],
     }
+    if cfg.formation is not None:
+        fleet["path"] = _path_plain(cfg.path)
+        fleet["formation"] = r.raw["formation"]
+    else:
+        fleet["boats"] = list(cfg.boats)
+    fleet["separation"] = dict(raw_sep) if isinstance(raw_sep, dict) else to_plain(cfg.separation)
+    return fleet
+
+
+def fleet_sections_for(
+    r: ResolvedScenario, fleet_path: Path, ports: list[int]
+) -> dict[str, dict[str, Any]]:
+    """Each boat's ship-file `fleet:` section: the shared fleet file, its Zenoh session on
+    loopback (with the scenario's `onboard.fleet.zenoh` settings), and for every boat but the
+    one `hil.peer_drop` names, that boat's lossy radio (`drop_samples_from`, bench only)."""
+    boats = list(r.config.boats)
+    zenoh = zenoh_endpoints(boats, ports)
+    extra_zenoh = (r.raw.get("onboard") or {}).get("fleet", {}).get("zenoh", {})
+    drop = r.config.hil.peer_drop
+    sections: dict[str, dict[str, Any]] = {}
+    for b in boats:
+        section: dict[str, Any] = {"file": str(fleet_path), "zenoh": {**extra_zenoh, **zenoh[b]}}
+        if drop is not None and b != drop.boat:
+            section["drop_samples_from"] = to_plain(drop)
+        sections[b] = section
+    return sections
 
 
 def zenoh_endpoints(boats: list[str], ports: list[int]) -> dict[str, dict[str, Any]]:
@@ -97,20 +154,24 @@ def ship_file_for(
 ) -> dict[str, Any]:
     """The ship file a boat's `usv-onboard` gets on the bench (same format as at sea).
 
-    `fleet` is the ship file's fleet section ({file, zenoh}) for a formation scenario.
+    `fleet` is the ship file's fleet section ({file, zenoh, ...}) for a fleet scenario. A
+    formation boat takes its path and mission from the fleet file; a boat of a fleet without a
+    formation gives its own, as a lone boat does (with its datum too).
     """
     cfg = r.config
     hil = cfg.hil
     vessel_path = (r.source.parent / cfg.vessel).resolve()
-    own: dict[str, Any] = (
-        {"fleet": fleet}
-        if fleet is not None
-        else {
-            "datum": to_plain(hil.datum),
-            "path": {"waypoints": [list(p) for p in cfg.path.waypoints], "kind": cfg.path.kind},
-            "mission": {"speed_mps": cfg.mission.speed_mps},
-        }
-    )
+    mission = {
+        "path": _path_plain(boat_path_spec(cfg, boat)),
+        "mission": {"speed_mps": boat_speed_mps(cfg, boat)},
+    }
+    own: dict[str, Any]
+    if fleet is None:
+        own = {"datum": to_plain(hil.datum), **mission}
+    elif cfg.formation is not None:
+        own = {"fleet": fleet}
+    else:
+        own = {"fleet": fleet, **mission}
     ship: dict[str, Any] = {
         "boat_id": boat,
         "vessel": str(vessel_path),

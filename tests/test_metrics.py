@@ -432,6 +432,7 @@ def test_formation_run_writes_the_formation_figures(tmp_path: Path) -> None:
     formation = out["runs"]["compensated"]["formation"]  # type: ignore[index]
     assert set(formation) == {
         "converge_time_s", "along_track_rms_m", "along_track_max_m", "min_separation_m",
+        "min_separation_pair",
     }  # fmt: skip
     for name in ("track", "formation_error", "heading_error", "speed_error"):
         assert (tmp_path / "out" / f"{name}.png").stat().st_size > 10_000
@@ -466,3 +467,54 @@ def test_fence_metrics_of_an_area_from_the_fence_code() -> None:
     x = np.array([0.0, 30.0, 45.0, 70.0])
     m = fence_metrics(area, x, np.zeros_like(x))
     assert m == {"fence_min_margin_m": pytest.approx(-5.0), "fence_breaches": 1.0}
+
+
+# --- rig scoring from truth --------------------------------------------------------------------
+
+
+def _write_truth(path: Path, t_s: FloatArray, **columns: FloatArray) -> None:
+    """A truth CSV in `usv-hil serve`'s layout: every column, zero unless given."""
+    from hil.boat import TRUTH_COLUMNS
+
+    values = {name: columns.get(name, np.zeros_like(t_s)) for name in TRUTH_COLUMNS}
+    values["t_s"] = t_s
+    rows = np.column_stack([values[name] for name in TRUTH_COLUMNS])
+    np.savetxt(path, rows, delimiter=",", header=",".join(TRUTH_COLUMNS), comments="", fmt="%.9g")
+
+
+def test_rig_scores_separation_at_body_origins_avoid_time_and_own_paths(tmp_path: Path) -> None:
+    """Head-on: each boat on its own path (cross-track zero at the pivot point), the closest
+    approach between the body origins the truth holds (not the pivot points), and the time
+    "avoid" was set."""
+    from hil.scenario import resolve
+    from hil.scoring import score_truth
+    from onboard.core.vessel import VesselModel
+
+    src = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "head-on.yaml"
+    r = resolve(src, "avoid")[0]
+    eps = VesselModel(r.vessel).eps_m
+    assert eps < -0.3  # the pivot point is ahead of the body origin: their distances differ
+    t = np.arange(0.0, 100.0, 0.05)
+    # Pivot points: usv1 north along y = 0 from -150, usv2 south from +150, each stopping 5 m
+    # short of the middle. Body origin = pivot - eps (cos psi, sin psi).
+    p1 = np.minimum(2.0 * t - 150.0, -5.0)
+    p2 = np.maximum(150.0 - 2.0 * t, 5.0)
+    x1, x2 = p1 - eps, p2 + eps
+    zero = np.zeros_like(t)
+    avoid1 = np.where((t >= 20.0) & (t < 32.5), 1.0, 0.0)
+    avoid1[t >= 90.0] = 2.0  # blind counts as not clear
+    _write_truth(tmp_path / "truth_usv1.csv", t, x_m=x1, y_m=zero, u_mps=zero + 2.0,
+                 avoid=avoid1)  # fmt: skip
+    _write_truth(tmp_path / "truth_usv2.csv", t, x_m=x2, y_m=zero, psi_rad=zero + np.pi,
+                 u_mps=zero + 2.0, avoid=zero + np.nan)  # fmt: skip
+    scores = score_truth(r, tmp_path, [])
+    for boat in ("usv1", "usv2"):
+        m = scores.boats[boat]
+        assert m["cross_track_max_m"] == pytest.approx(0.0, abs=1e-6), (boat, m)
+        assert set(m) >= METRIC_KEYS | {"peer_rej", "fallbacks", "avoid_time_s"}
+    assert scores.boats["usv1"]["avoid_time_s"] == pytest.approx(12.5 + 9.95, abs=1e-6)
+    assert scores.boats["usv2"]["avoid_time_s"] == 0.0  # never reported: NaN is not avoiding
+    f = scores.formation
+    assert f is not None and set(f) == {"min_separation_m", "min_separation_pair"}
+    assert f["min_separation_m"] == pytest.approx(10.0 + 2.0 * eps)  # pivots: 10 m
+    assert f["min_separation_pair"] == ["usv1", "usv2"]

@@ -46,3 +46,7 @@ variants:
   avoid: {}
   "off":
     separation: {enabled: false}
+  # Rig only: `avoid` over a lossy radio from usv2 (every other boat drops 20 % of its samples,
+  # seeded) with a rogue publisher putting bad samples on the fleet's keys at 50 Hz.
+  avoid-lossy:
+    hil: {rogue_rate_hz: 50, peer_drop: {boat: usv2, fraction: 0.2, seed: 1}}
