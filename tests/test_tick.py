@@ -101,6 +101,8 @@ def test_a_neighbour_on_a_collision_course_is_announced_recorded_and_avoided(
     entered = [t for t in texts if t.startswith("USV avoid: usv2 CPA ")]
     assert entered, texts
     assert "give-way" in entered[0]  # usv2 is on usv1's starboard side (COLREGS Rule 15)
+    severity = {text: sev for r in results for sev, text in r.statustexts}
+    assert severity[entered[0]] == 4  # MAV_SEVERITY_WARNING on entering avoidance
     assert "avoiding" in _column(results, "avoid_state")
     assert "usv2" in _column(results, "avoid_boat")
     cpas = [float(v) for v in _column(results, "cpa_m") if v != "nan"]
@@ -139,7 +141,10 @@ def test_a_boat_gone_blind_near_a_neighbour_slows_to_the_safe_speed_and_says_so(
     core = _core(tmp_path, {"safe_speed_mps": 0.5})
     results = _run(core, 8.0, radio_until_s=2.0)
     texts = [text for r in results for _, text in r.statustexts]
-    assert any(t.startswith("USV blind: ") for t in texts), texts
+    blind = [t for t in texts if t.startswith("USV blind: no fleet data")]
+    assert blind, texts
+    severity = {text: sev for r in results for sev, text in r.statustexts}
+    assert severity[blind[0]] == 4
     assert any(t.startswith("USV sep: usv2 stale") for t in texts), texts
     states = _column(results, "avoid_state")
     first_blind = states.index("blind")

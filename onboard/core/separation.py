@@ -87,7 +87,7 @@ _EPS = 1e-9
 
 @dataclass(frozen=True)
 class SeparationConfig:
-    """`separation:` in a ship or fleet file (docs/separation.md §12)."""
+    """`separation:` in a fleet file or a scenario (docs/separation.md §12)."""
 
     enabled: bool = True
     # The distance kept from every other boat: metres, or hull lengths of the larger boat.
@@ -261,6 +261,8 @@ class SeparationOutput:
     threats: tuple[str, ...]  # every boat in an encounter with us, sorted
     stale: tuple[str, ...]  # neighbours whose data is stale, sorted
     events: tuple[str, ...]  # STATUSTEXT lines, each once, on entry and exit
+    # The events that are warnings (entering avoidance, going blind); the rest are notices.
+    warnings: tuple[str, ...]
     replanned: bool  # the candidate search ran this tick (§5)
 
     @property
@@ -520,6 +522,7 @@ class SeparationLayer:
         self._last_data_s: float | None = None
         self._blind = False
         self._off_path = False  # predictions from the boat along guidance's heading (§2)
+        self._warnings: list[str] = []  # this tick's events that are warnings
         self._offset_rad = 0.0
         self._cap_mps: float | None = None
         self._plan: _Plan | None = None
@@ -646,6 +649,7 @@ class SeparationLayer:
         dt = dt if 0.0 < dt <= MAX_STEP_S else 0.0
         self._t_last_s = t_s
         events: list[str] = []
+        self._warnings = []
         self._ingest(inp.neighbours)
 
         nav = inp.nav
@@ -684,7 +688,10 @@ class SeparationLayer:
             self._threats.clear()
             blind = False
         if blind != self._blind:
-            events.append(self._blind_event(blind, t_s, nav, view))
+            text = self._blind_event(blind, t_s, nav, view)
+            events.append(text)
+            if blind:
+                self._warnings.append(text)
             self._blind = blind
 
         # Resolution (§5) and the blind slow-down (§10).
@@ -747,6 +754,7 @@ class SeparationLayer:
             threats=tuple(sorted(self._threats)),
             stale=tuple(sorted(self._stale)),
             events=tuple(events),
+            warnings=tuple(self._warnings),
             replanned=replanned,
         )
 
@@ -842,7 +850,9 @@ class SeparationLayer:
                 role = enc.role_first if own_first else enc.role_second
                 threats[boat] = _Threat(enc.kind, role, enc.side, v)
                 self._threat_version += 1
-                events.append(f"avoid: {boat} CPA {c:.1f} m in {t:.1f} s ({enc.kind}, {role})")
+                text = f"avoid: {boat} CPA {c:.1f} m in {t:.1f} s ({enc.kind}, {role})"
+                events.append(text)
+                self._warnings.append(text)
 
     # ---- resolution (§5, §6, §9) --------------------------------------------------------------
 

@@ -317,7 +317,7 @@ class OnboardCore:
             if self.separation is not None:
                 self.separation_out = sep = self._separate(t_fleet_s, nav, u_mission, fence_cmd)
                 for text in sep.events:
-                    warning = text.startswith(("avoid: ", "blind: ")) and "clear" not in text
+                    warning = text in sep.warnings
                     out.say(SEVERITY_WARNING if warning else SEVERITY_NOTICE, text)
                 sep_cmd = sep.command
             control = self.autopilot.tick(nav, now_s, u_mission, fence_cmd, sep_cmd)
