@@ -17,6 +17,7 @@ import pytest
 
 from onboard.app.config import load_ship
 from onboard.app.loop import Onboard
+from onboard.io.fc_session import FcTimeMap
 from onboard.io.mavlink_link import Attitude, FlightControllerLink
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,6 +30,7 @@ class FakeLink:
     def __init__(self) -> None:
         self.inbox: list[Any] = []
         self.last_fc_heartbeat = None
+        self.time_map = FcTimeMap()
 
     def poll(self, now_s: float) -> list[Any]:
         msgs, self.inbox = self.inbox, []

@@ -35,7 +35,6 @@ from onboard.core.supervisor import Supervisor
 from onboard.core.telemetry import Attitude, GlobalPosition
 from onboard.core.tick import RECORD_COLUMNS, OnboardCore, TickInput, TickResult
 from onboard.io.clock import Clock
-from onboard.io.fc_session import FcTimeMap
 from onboard.io.fleet_agent import FleetAgent
 from onboard.io.mavlink_link import FlightControllerLink
 from onboard.io.peers import FleetLink, new_boot_epoch
@@ -74,7 +73,7 @@ class Onboard:
         self.fleet = fleet
         self.core = OnboardCore(tick_setup(ship), fleet.coordinator if fleet is not None else None)
         self.period_s = 1.0 / self.cfg.loop.rate_hz
-        self._fc_time = FcTimeMap()
+        self._fc_time = link.time_map  # the FC session's map of boot time onto loop time
         self._read_done = time.perf_counter()
         self.read_to_write_s = math.nan  # newest telemetry read -> command written, this tick
 
