@@ -25,6 +25,8 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from onboard.core.angles import wrap_array
+
 FloatArray = npt.NDArray[np.float64]
 
 #: Per-tick columns of the main CSV file, in the order they are written.
@@ -167,11 +169,8 @@ class BoatMetrics:
 
 
 def wrap_to_pi(angle_rad: npt.ArrayLike) -> FloatArray:
-    """Wrap angles to [-pi, pi), so a heading error across the ±pi seam is the short way round."""
-    a = np.asarray(angle_rad, dtype=np.float64)
-    wrapped = np.mod(a + math.pi, 2.0 * math.pi) - math.pi
-    # np.mod can round up to exactly 2*pi for tiny negative inputs; keep the interval half-open.
-    return np.where(wrapped >= math.pi, wrapped - 2.0 * math.pi, wrapped)
+    """Wrap angles to [-pi, pi), so a heading error across the seam is the short way round."""
+    return wrap_array(angle_rad)
 
 
 def _rms(values: FloatArray) -> float:

@@ -33,8 +33,8 @@ from onboard.app.files import build_fence_area
 from onboard.core.fence import AllowedArea
 from onboard.core.formation import along_track
 from onboard.core.geo import LocalFrame
-from onboard.core.path import OffsetPath, build_path, errors, project
 from onboard.core.path import Path as Track
+from onboard.core.path import build_path, errors, project, slot_path
 from onboard.core.thrusters import normalised_to_forces
 from onboard.core.vessel import VesselModel
 
@@ -69,8 +69,7 @@ def own_path_of(r: ResolvedScenario, boat: str) -> Track:
     formation slot's offset of the reference."""
     reference = build_path(boat_path_spec(r.config, boat))
     formation = r.config.formation
-    lateral = 0.0 if formation is None else formation.slot(boat).lateral_m
-    return OffsetPath(reference, lateral) if lateral else reference
+    return slot_path(reference, 0.0 if formation is None else formation.slot(boat).lateral_m)
 
 
 def trace_from_truth(

@@ -37,8 +37,8 @@ from onboard.core.formation import (
     along_track,
     check_offsets_feasible,
 )
-from onboard.core.path import OffsetPath, build_path, errors, project
 from onboard.core.path import Path as Track
+from onboard.core.path import build_path, errors, project, slot_path
 from onboard.core.schema import to_plain
 from onboard.core.separation import FenceLimit, Neighbour, SeparationLayer
 from onboard.core.tick import AVOID_STATE_CODE, separation_input
@@ -82,8 +82,7 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
             raise ValueError("formation: " + "; ".join(problems))
         for b in cfg.boats:
             members[b] = FormationMember.from_spec(cfg.formation, b)
-            if slots[b].lateral_m != 0.0:
-                own_paths[b] = OffsetPath(reference, slots[b].lateral_m)
+            own_paths[b] = slot_path(reference, slots[b].lateral_m)
     area = fence_area_of(resolved)
     guards = {b: FenceGuard(area, cfg.fence) for b in cfg.boats} if area is not None else {}
     fence_limit = FenceLimit(area.signed_distance, cfg.fence.margin_m) if area is not None else None

@@ -31,6 +31,7 @@ from onboard.core.coordinator import Coordinator
 from onboard.core.estimator import StateEstimator
 from onboard.core.path import build_path
 from onboard.core.peer_table import PeerTable
+from onboard.core.stats import median_p99
 from onboard.core.supervisor import Supervisor
 from onboard.core.telemetry import Attitude, GlobalPosition
 from onboard.core.tick import RECORD_COLUMNS, OnboardCore, TickInput, TickResult
@@ -178,10 +179,9 @@ class LoopStats:
         out: dict[str, float] = {"ticks": float(len(self._rows))}
         for i, name in enumerate(("period_error_ms", "tick_compute_us", "read_to_write_ms")):
             scale = 1e6 if name.endswith("_us") else 1e3
-            values = sorted(r[i] * scale for r in self._rows if math.isfinite(r[i]))
-            if values:
-                out[f"{name}_median"] = values[len(values) // 2]
-                out[f"{name}_p99"] = values[min(len(values) - 1, int(0.99 * len(values)))]
+            figures = median_p99(r[i] * scale for r in self._rows)
+            if figures is not None:
+                out[f"{name}_median"], out[f"{name}_p99"] = figures
         return out
 
 

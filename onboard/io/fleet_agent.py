@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from onboard.core.coordinator import Coordinator
+from onboard.core.stats import median_p99
 from onboard.io.peers import FleetLink
 
 
@@ -15,14 +16,9 @@ class FleetAgent:
 
     def counters(self) -> dict[str, float]:
         table = self.coordinator.table
-        ages = sorted(self.coordinator.peer_ages_s)
+        ages = median_p99(1e3 * a for a in self.coordinator.peer_ages_s)
         age_stats = (
-            {
-                "peer_age_ms_median": 1e3 * ages[len(ages) // 2],
-                "peer_age_ms_p99": 1e3 * ages[min(len(ages) - 1, int(0.99 * len(ages)))],
-            }
-            if ages
-            else {}
+            {"peer_age_ms_median": ages[0], "peer_age_ms_p99": ages[1]} if ages is not None else {}
         )
         return {
             **age_stats,
