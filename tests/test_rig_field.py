@@ -54,7 +54,15 @@ def _layer_entries(texts: str) -> dict[str, int]:
     return counts
 
 
+def _check_kept_apart(doc: dict[str, Any]) -> None:
+    """The separation layer keeps every pair at least two hull lengths apart (body origins)."""
+    length_m = resolve(FIELD, "recommended")[0].vessel.length_m
+    f = doc["formation"]
+    assert f["min_separation_m"] >= 2.0 * length_m, (f, length_m)
+
+
 def _check_fence_holds(out: Path, doc: dict[str, Any]) -> None:
+    _check_kept_apart(doc)
     for boat in BOATS:
         m = doc["boats"][boat]
         assert m["fence_breaches"] == 0 and m["fence_min_margin_m"] >= 0.0, (boat, m)
@@ -88,6 +96,7 @@ def test_paper_field_recommended_meets_the_issue_thresholds(tmp_path: Path) -> N
     doc = run_variant(resolve(FIELD, "recommended")[0], tmp_path, progress=None)
     formation = doc["formation"]
     assert formation["along_track_rms_m"] <= 1.3, formation
+    _check_kept_apart(doc)
     for boat in BOATS:
         m = doc["boats"][boat]
         assert m["cross_track_rms_m"] <= 1.0, (boat, m)

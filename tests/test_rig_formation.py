@@ -83,11 +83,13 @@ def test_compensated_thresholds_hold_under_a_rogue_publisher(
         assert m["peak_torque_nm"] <= 40.0 + 1e-6, (boat, m)
         assert m["peer_rej"] > 0, (boat, m)  # the rogue's samples were seen and rejected
         assert m["fallbacks"] <= 1, (boat, m)  # at most the start, before neighbours appear
+    _check_kept_apart(doc)
 
 
 def test_rogue_samples_are_rejected_and_counted(faults: tuple[Path, dict[str, Any]]) -> None:
     """The rogue runs through the fault run (CI's one formation run)."""
     out, doc = faults
+    _check_kept_apart(doc)  # the fault run keeps them apart too, killed and stopped boats included
     for boat, m in doc["boats"].items():
         assert m["peer_rej"] > 0, (boat, m)
     for boat in ("usv1", "usv3", "usv5"):
@@ -97,6 +99,14 @@ def test_rogue_samples_are_rejected_and_counted(faults: tuple[Path, dict[str, An
             assert f'"rejected_{reason}": ' in counters, (boat, counters)
         # Replays come back seconds later: caught as stale, or as replays within their epoch.
         assert '"rejected_replay": ' in counters or '"rejected_stale": ' in counters, counters
+
+
+def _check_kept_apart(doc: dict[str, Any]) -> None:
+    """The separation layer keeps every pair at least two hull lengths apart (body origins):
+    the paper's initial states put boats across each other's tracks (docs/fleet.md)."""
+    r = resolve(FORMATION, "compensated")[0]
+    f = doc["formation"]
+    assert f["min_separation_m"] >= 2.0 * r.vessel.length_m, f
 
 
 def test_formation_converges_before_the_faults(faults: tuple[Path, dict[str, Any]]) -> None:
