@@ -835,3 +835,31 @@ def test_off_the_path_predictions_follow_guidance_not_the_path() -> None:
     assert far.state == "avoiding" and far.avoiding == "usv2"
     # The same geometry read as on the path: the path's course hides the encounter.
     assert encounter(0.0).state == "clear"
+
+
+def test_an_encounter_at_the_horizons_end_does_not_flicker() -> None:
+    """A slow overtaking whose CPA first appears at the end of a long horizon (a boat turning
+    slowly: r_max 0.05 rad/s gives about 74 s). The clamped CPA there moves with every metre
+    closed and with the give-way boat's own slowing; entered there and cleared by it, the
+    encounter flickered on and off (3 changes in 20 s on this geometry)."""
+    layer = SeparationLayer(SeparationConfig(), "usv5", PAPER_L_M)
+    rng = random.Random(3)
+    states = []
+    for k in range(400):
+        t = k * 0.05
+        other_x = 30.0 + (5.14 - 0.35) * t + rng.gauss(0.0, 0.3)
+        other = Neighbour("usv4", t, other_x, 1.5 + rng.gauss(0.0, 0.3), 0.0, 5.14 - 0.35)
+        out = layer.update(
+            t,
+            SeparationInput(
+                nav_at(5.14 * t, 0.0, 0.0, 5.14),
+                0.0,
+                5.14,
+                [other],
+                path_course_rad=0.0,
+                r_max_rad_s=0.05,
+            ),
+        )
+        states.append(out.state)
+    changes = sum(a != b for a, b in itertools.pairwise(states))
+    assert changes <= 1 and states[-1] == "avoiding"

@@ -96,7 +96,7 @@ def test_a_neighbour_on_a_collision_course_is_announced_recorded_and_avoided(
     tmp_path: Path,
 ) -> None:
     core = _core(tmp_path, {})
-    results = _run(core, 15.0)
+    results = _run(core, 25.0)
     texts = [text for r in results for _, text in r.statustexts]
     entered = [t for t in texts if t.startswith("USV avoid: usv2 CPA ")]
     assert entered, texts
@@ -117,7 +117,7 @@ def test_a_neighbour_on_a_collision_course_is_announced_recorded_and_avoided(
 
 def test_with_separation_off_nothing_is_said(tmp_path: Path) -> None:
     core = _core(tmp_path, {"enabled": False})
-    results = _run(core, 15.0)
+    results = _run(core, 25.0)
     texts = [text for r in results for _, text in r.statustexts]
     assert not [t for t in texts if "avoid" in t]
     assert set(_column(results, "avoid_state")) == {"none"}

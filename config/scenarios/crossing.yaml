@@ -1,5 +1,6 @@
 # Two boats on paths crossing at 90 degrees at the origin, timed to reach it together: usv1
-# heading north, usv2 heading east (usv2 has usv1 on its port side: usv1 is the give-way boat).
+# heading north, usv2 heading east. usv2 has usv1 on its starboard side: usv2 gives way
+# (COLREGS Rule 15), usv1 stands on.
 #   usv-hil sim config/scenarios/crossing.yaml --out out/crossing
 #   usv-hil rig config/scenarios/crossing.yaml --out out/rig-crossing --variant avoid
 name: crossing

@@ -73,6 +73,9 @@ STICKINESS = 0.2  # per full-range change from the previous target: no flip-flop
 SIDE_PENALTY_CROSSING = 0.5  # give-way crossing ahead of the stand-on boat (Rule 15)
 SIDE_PENALTY_OTHER = 0.1  # any other pass with the other boat drawing right
 STAND_ON_PENALTY = 2.0  # per safe distance lost against a boat that gives way to us
+# An encounter is entered only with its CPA inside this share of the horizon, not at the
+# horizon's end, where the clamped CPA moves with every metre the boats close (§7).
+ENTRY_HORIZON_FRACTION = 0.9
 # Fence prediction: own track sampled at these fractions of the horizon (§9).
 FENCE_SAMPLES = (1.0 / 3.0, 2.0 / 3.0, 1.0)
 # Candidates checked against the other nearby boats at once, best first (§5).
@@ -827,12 +830,15 @@ class SeparationLayer:
                 if th.role != "give-way":
                     q, w = complex(view.q[i]), th.v_mps - v_nom
                     c, t = cpa(q.real, q.imag, w.real, w.imag, horizon)
-                # Leave when the path's own motion clears it with margin, or once past.
-                if c >= float(r_safe[i]) * (1.0 + cfg.hysteresis) or t <= 0.0:
+                # Leave once past, or when the path's own motion clears it with margin within
+                # the horizon. A CPA clamped at the horizon's end says nothing about clearing:
+                # slowing down (the resolution itself) pushes it out of the horizon (§7).
+                clear_within = c >= float(r_safe[i]) * (1.0 + cfg.hysteresis) and t < horizon
+                if clear_within or t <= 0.0:
                     del threats[boat]
                     self._threat_version += 1
                     events.append(f"avoid: clear of {boat}")
-            elif t > 0.0:
+            elif 0.0 < t <= ENTRY_HORIZON_FRACTION * horizon:
                 p, v = complex(view.p[i]), complex(view.v[i])
                 own = (nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps)
                 other = (nav.x_m + p.real, nav.y_m + p.imag, v.real, v.imag)
