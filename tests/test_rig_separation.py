@@ -7,8 +7,8 @@ comes from the emulator's truth (body origins, `formation.min_separation_m`); th
 comes from its own NAMED_VALUE_FLOAT "avoid" in the truth rows and its STATUSTEXT.
 
 `avoid-lossy` adds a lossy radio (every other boat drops 20 % of usv2's samples, seeded) and a
-rogue publisher on the fleet's keys. CI runs crossing `avoid` and `avoid-lossy` and swap
-`avoid-lossy` (about 50 s of wall time each); `-m full` adds the `off` variants, which show the
+rogue publisher on the fleet's keys. CI runs crossing and swap `avoid-lossy` (about 50 s of wall
+time each); `-m full` adds every encounter's `avoid` and the `off` variants, which show the
 encounters are real: without the layer the boats come within one hull length.
 """
 
@@ -138,8 +138,12 @@ def test_peer_drop_must_name_another_boat_of_a_fleet(
         )
 
 
-def test_crossing_keeps_two_hull_lengths(tmp_path_factory: pytest.TempPathFactory) -> None:
-    r, out, doc = _run(tmp_path_factory, "crossing", "avoid")
+@pytest.mark.full
+@pytest.mark.parametrize("scenario", ["crossing", "head-on", "overtaking", "swap"])
+def test_every_encounter_keeps_two_hull_lengths(
+    tmp_path_factory: pytest.TempPathFactory, scenario: str
+) -> None:
+    r, out, doc = _run(tmp_path_factory, scenario, "avoid")
     _check_kept_apart(r, out, doc)
 
 
