@@ -541,7 +541,7 @@ def test_closed_loop_keeps_two_hull_lengths_and_disabled_does_not(name: str) -> 
 
 def test_closed_loop_field_boats_at_15_knots() -> None:
     """8.3 m boats at 7.7 m/s turning at most 0.024 rad/s at speed (the field hull's envelope):
-    they pass 3.3 m apart forming up today; the four-boat swap keeps >= 2 hull lengths."""
+    without the layer four of them swapping sides collide; with it they keep >= 2 hull lengths."""
 
     def boats() -> list[SimBoat]:
         return scenario("four-boat swap", 1500.0, 7.7, FIELD_L_M, turn_c=1.44, r_cap=0.389)
