@@ -350,6 +350,7 @@ EXPECTED_PNGS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_boats", [1, 3])
 def test_plot_runs_writes_six_legible_pngs(tmp_path: Path, n_boats: int) -> None:
     pytest.importorskip("matplotlib")
@@ -414,6 +415,7 @@ def test_formation_errors_leave_out_dead_boats() -> None:
     assert np.isnan(err[0, 2])
 
 
+@pytest.mark.slow
 def test_formation_run_writes_the_formation_figures(tmp_path: Path) -> None:
     """`usv-hil sim` on a (shortened) formation: metrics with a formation object, Figs. 17-21."""
     import yaml
