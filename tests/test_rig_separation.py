@@ -147,18 +147,11 @@ def test_every_encounter_keeps_two_hull_lengths(
     _check_kept_apart(r, out, doc)
 
 
-def test_crossing_over_a_lossy_radio_keeps_two_hull_lengths(
-    tmp_path_factory: pytest.TempPathFactory,
+@pytest.mark.parametrize("scenario", ["crossing", "swap"])
+def test_over_a_lossy_radio_with_a_rogue_two_hull_lengths_are_kept(
+    tmp_path_factory: pytest.TempPathFactory, scenario: str
 ) -> None:
-    r, out, doc = _run(tmp_path_factory, "crossing", "avoid-lossy")
-    _check_kept_apart(r, out, doc)
-    _check_lossy(out, doc)
-
-
-def test_four_boat_swap_over_a_lossy_radio_keeps_two_hull_lengths(
-    tmp_path_factory: pytest.TempPathFactory,
-) -> None:
-    r, out, doc = _run(tmp_path_factory, "swap", "avoid-lossy")
+    r, out, doc = _run(tmp_path_factory, scenario, "avoid-lossy")
     _check_kept_apart(r, out, doc)
     _check_lossy(out, doc)
 
