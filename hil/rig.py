@@ -60,42 +60,56 @@ __all__ = [
 Progress = Callable[[str], None]
 
 
+def write_run_files(
+    r: ResolvedScenario, out_dir: Path, link_dir: Path, clock_path: Path
+) -> tuple[dict[str, Path], dict[str, dict[str, Any]]]:
+    """The fleet file (for a fleet) and one ship file per boat, each loaded and validated before
+    anything starts (errors name the ship file); returns the ship files and each fleet boat's
+    `fleet:` section."""
+    from onboard.app.config import load_ship
+
+    # Absolute: a ship file resolves the paths in it relative to itself, not to our cwd.
+    out_dir = out_dir.resolve()
+    check_rig_scenario(r)
+    cfg = r.config
+    fleet_sections: dict[str, dict[str, Any]] = {}
+    if is_fleet(cfg):
+        # Every boat of a fleet is on Zenoh: a formation's for the speed law, and every fleet's
+        # for the separation layer (docs/fleet.md).
+        fleet_path = out_dir / "fleet.yaml"
+        fleet_path.write_text(yaml.safe_dump(fleet_file_for(r), sort_keys=False))
+        fleet_sections = fleet_sections_for(r, fleet_path, free_tcp_ports(len(cfg.boats)))
+    ships = {}
+    records = out_dir / "records"
+    for boat in cfg.boats:
+        ship = ship_file_for(r, boat, link_dir, clock_path, records, fleet_sections.get(boat))
+        ship_path = out_dir / f"ship_{boat}.yaml"
+        ship_path.write_text(yaml.safe_dump(ship, sort_keys=False))
+        ships[boat] = ship_path
+    for ship_path in ships.values():
+        load_ship(ship_path)
+    return ships, fleet_sections
+
+
 def run_variant(
     r: ResolvedScenario, out_dir: Path, progress: Progress | None = print
 ) -> dict[str, Any]:
     """Run one variant with real processes; returns its metrics.json entry."""
     cfg = r.config
+    # Absolute: a ship file resolves the paths in it relative to itself, not to our cwd.
+    out_dir = out_dir.resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     # Short paths: a pty symlink path must stay well below the socket/termios limits.
     work = Path(tempfile.mkdtemp(prefix="usv-rig-"))
     link_dir = work / "links"
     link_dir.mkdir()
     clock_path = work / "clock"
-    records = out_dir / "records"
-    ships = {}
     boats = list(cfg.boats)
-    fleet_sections: dict[str, dict[str, Any]] = {}
-    endpoints: list[str] = []
-    check_rig_scenario(r)
     fleet = is_fleet(cfg)
-    if fleet:
-        # Every boat of a fleet is on Zenoh: a formation's for the speed law, and every fleet's
-        # for the separation layer (docs/fleet.md).
-        fleet_path = out_dir / "fleet.yaml"
-        fleet_path.write_text(yaml.safe_dump(fleet_file_for(r), sort_keys=False))
-        fleet_sections = fleet_sections_for(r, fleet_path, free_tcp_ports(len(boats)))
-        for b in boats:
-            endpoints += fleet_sections[b]["zenoh"]["listen"]
-    for boat in cfg.boats:
-        ship = ship_file_for(r, boat, link_dir, clock_path, records, fleet_sections.get(boat))
-        ship_path = out_dir / f"ship_{boat}.yaml"
-        ship_path.write_text(yaml.safe_dump(ship, sort_keys=False))
-        ships[boat] = ship_path
-    # Validate every ship file before starting anything (errors name the ship file).
-    from onboard.app.config import load_ship
-
-    for ship_path in ships.values():
-        load_ship(ship_path)
+    ships, fleet_sections = write_run_files(r, out_dir, link_dir, clock_path)
+    endpoints = [
+        ep for b in boats if b in fleet_sections for ep in fleet_sections[b]["zenoh"]["listen"]
+    ]
     serve = Child(
         "serve",
         [sys.executable, "-m", "hil.cli", "serve", str(write_resolved_scenario(r, out_dir)),

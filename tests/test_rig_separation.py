@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 import yaml
 
-from hil.rig import fleet_counters_of, run_variant
+from hil.rig import fleet_counters_of, run_variant, write_run_files
 from hil.scenario import ResolvedScenario, load_scenario, resolve, resolve_mapping
 from hil.shipfiles import (
     check_rig_scenario,
@@ -166,3 +166,22 @@ def test_without_the_layer_the_boats_collide(
     assert f["min_separation_m"] < OFF_HULLS * r.vessel.length_m, f
     for boat, m in doc["boats"].items():
         assert m["avoid_time_s"] == 0.0 and not _avoid_texts(out, boat), (boat, m)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "variant"), [("crossing", "avoid"), ("paper-formation", "compensated")]
+)
+def test_a_relative_out_dir_gives_ship_files_that_load(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, scenario: str, variant: str
+) -> None:
+    """`usv-hil rig ... --out out/x` (relative, as in the README): the fleet file and records
+    a ship file names are absolute, not doubled under the ship file's own directory."""
+    monkeypatch.chdir(tmp_path)
+    r = resolve(SCENARIOS / f"{scenario}.yaml", variant)[0]
+    out = Path("out") / "rig" / variant
+    out.mkdir(parents=True)
+    ships, _ = write_run_files(r, out, tmp_path / "links", tmp_path / "clock")
+    for path in ships.values():
+        ship = load_ship(path)
+        assert ship.fleet is not None and ship.fleet.source == (out / "fleet.yaml").resolve()
+        assert ship.records_dir == (out / "records").resolve()
