@@ -29,7 +29,7 @@ from hil.scenario import ResolvedScenario, boat_speed_mps, resolve
 from hil.scoring import fence_area_of
 from onboard.core.autopilot import Autopilot, TickOutput
 from onboard.core.estimate import nav_from_body_state
-from onboard.core.fence import FenceGuard, FenceInput, stopping_distance_m
+from onboard.core.fence import FenceGuard, fence_input
 from onboard.core.formation import (
     AlongTrack,
     FormationMember,
@@ -94,9 +94,6 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
         if cfg.separation.enabled and len(cfg.boats) > 1
     }
     last_out: dict[str, TickOutput] = {}
-    lim = cfg.autopilot.control.limits
-    reverse_n = lim.max_reverse_surge_force_n or lim.max_surge_force_n or 1.0
-    p = resolved.vessel
     n_sub = round(cfg.plant_rate_hz / cfg.control_rate_hz)
     dt_plant = 1.0 / cfg.plant_rate_hz
     dt_ctrl = 1.0 / cfg.control_rate_hz
@@ -161,13 +158,9 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
                 u_mission, xi = fo.u_own_mps, fo.xi_m
             fence_cmd = None
             if b in guards:
-                stop = stopping_distance_m(
-                    max(nav.u_mps, 0.0), p.mass.m11, p.damping.d11, p.input.b11, reverse_n
-                )
-                frame = pilots[b].path.frame(pilots[b].w)
-                fi = FenceInput(
-                    nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, Vx, Vy, stop,
-                    frame.gamma_p_rad, u_mission,
+                fi = fence_input(
+                    nav, resolved.vessel, cfg.autopilot.control.limits,
+                    pilots[b].path_tangent_rad(), u_mission,
                 )  # fmt: skip
                 fs = guards[b].update(fi)
                 fence_cmd = fs.command

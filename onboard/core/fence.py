@@ -38,8 +38,11 @@ from typing import Literal
 
 import numpy as np
 
+from onboard.core.control import LimitsConfig
+from onboard.core.estimate import NavState
 from onboard.core.geo import LocalFrame
 from onboard.core.schema import num
+from onboard.core.vessel import VesselParams
 
 Point = tuple[float, float]
 Layer = Literal["clear", "margin", "breach", "give-up"]
@@ -367,6 +370,25 @@ class FenceInput:
     stopping_distance_m: float
     path_course_rad: float  # the course path following wants (for the release test)
     path_speed_mps: float  # and its speed through the water
+
+
+def fence_input(
+    nav: NavState,
+    vessel: VesselParams,
+    limits: LimitsConfig,
+    path_course_rad: float,
+    path_speed_mps: float,
+) -> FenceInput:
+    """The guard's input from the navigation state: the stopping distance with full reverse
+    thrust (the forward limit where no reverse one is set) from the hull's surge model."""
+    reverse_n = limits.max_reverse_surge_force_n or limits.max_surge_force_n or 1.0
+    stop_m = stopping_distance_m(
+        max(nav.u_mps, 0.0), vessel.mass.m11, vessel.damping.d11, vessel.input.b11, reverse_n
+    )
+    return FenceInput(
+        nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, nav.current_x_mps, nav.current_y_mps,
+        stop_m, path_course_rad, path_speed_mps,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)

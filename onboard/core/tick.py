@@ -36,9 +36,8 @@ from onboard.core.fence import (
     FenceCommand,
     FenceConfig,
     FenceGuard,
-    FenceInput,
     FenceState,
-    stopping_distance_m,
+    fence_input,
 )
 from onboard.core.geo import LocalFrame
 from onboard.core.path import Path
@@ -204,10 +203,6 @@ class Schedule:
             self._last[name] = now_s
             return True
         return False
-
-    def ready(self, name: str, now_s: float, period_s: float) -> bool:
-        """Whether `name` would be due, without taking it."""
-        return now_s - self._last.get(name, -math.inf) >= period_s - _DUE_SLACK_S
 
 
 @dataclass
@@ -489,14 +484,9 @@ class OnboardCore:
     ) -> None:
         """The fence's layer from the estimated state; announced on entry and exit."""
         assert self.fence is not None
-        reverse_n = self.setup.autopilot.control.limits.max_reverse_surge_force_n or 1.0
-        p = self.setup.vessel
-        stop_m = stopping_distance_m(
-            max(nav.u_mps, 0.0), p.mass.m11, p.damping.d11, p.input.b11, reverse_n
-        )
-        f = FenceInput(
-            nav.x_m, nav.y_m, nav.vg_x_mps, nav.vg_y_mps, nav.current_x_mps, nav.current_y_mps,
-            stop_m, self.autopilot.path_tangent_rad(), u_mission_mps,
+        f = fence_input(
+            nav, self.setup.vessel, self.setup.autopilot.control.limits,
+            self.autopilot.path_tangent_rad(), u_mission_mps,
         )  # fmt: skip
         old = self.fence_state.layer if self.fence_state is not None else "clear"
         state = self.fence_state = self.fence.update(f)
