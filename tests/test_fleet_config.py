@@ -86,6 +86,25 @@ def test_fleet_config_errors_name_file_key_and_reason(
     assert reason in err.reason, str(err)
 
 
+@pytest.mark.parametrize(
+    ("graph", "parts"),
+    [
+        (["usv1-usv2", "usv3-usv4", "usv4-usv5"], "{usv1,usv2} | {usv3,usv4,usv5}"),
+        (["usv1-usv2", "usv2-usv3", "usv3-usv4"], "{usv1,usv2,usv3,usv4} | {usv5}"),
+    ],
+)
+def test_a_graph_without_spanning_tree_is_refused_naming_its_parts(
+    tmp_path: Path, graph: list[str], parts: str
+) -> None:
+    path = _write(tmp_path, None, lambda f: f["formation"].update(graph=graph))
+    with pytest.raises(ConfigError) as info:
+        load_ship(path)
+    err = info.value
+    assert err.source.endswith("fleet.yaml") and err.key == "formation.graph", str(err)
+    assert err.reason == f"fleet graph has no spanning tree: {parts}"
+    assert "\n" not in str(err)
+
+
 def test_field_fleet_slots_follow_method_6_1() -> None:
     """Field test: USV2 at -135 deg is port back, USV3 at +135 deg starboard back, 300 m."""
     from onboard.app.config import FleetConfig

@@ -22,11 +22,13 @@ from onboard.core.formation import (
     laplacian,
     parse_graph,
     resolve_slot,
+    spanning_tree_problem,
 )
 from onboard.core.path import SplinePath, StraightPath
 
 CHAIN = ("usv1-usv2", "usv2-usv3", "usv3-usv4", "usv4-usv5")
 BOATS = frozenset(f"usv{i}" for i in range(1, 6))
+SLOT0 = SlotSpec(along_m=0, lateral_m=0)
 
 
 def test_fig16_slots_from_bearings() -> None:
@@ -82,6 +84,28 @@ def test_spanning_tree_and_split() -> None:
     assert has_spanning_tree(star, frozenset({"usv1", "usv2", "usv3"}))
     rev = parse_graph(("usv2->usv1", "usv3->usv1"), frozenset({"usv1", "usv2", "usv3"}))
     assert not has_spanning_tree(rev, frozenset({"usv1", "usv2", "usv3"}))
+
+
+def test_a_graph_without_spanning_tree_names_its_parts() -> None:
+    three = frozenset({"usv1", "usv2", "usv3"})
+    assert spanning_tree_problem(parse_graph(CHAIN, BOATS)) is None
+    assert spanning_tree_problem(parse_graph(("usv1->usv2", "usv1->usv3"), three)) is None
+    split = parse_graph(("usv1-usv2", "usv3-usv4", "usv4-usv5"), BOATS)
+    assert spanning_tree_problem(split) == (
+        "fleet graph has no spanning tree: {usv1,usv2} | {usv3,usv4,usv5}"
+    )
+    lonely = parse_graph(("usv1-usv10",), frozenset({"usv1", "usv2", "usv10"}))
+    assert spanning_tree_problem(lonely) == (
+        "fleet graph has no spanning tree: {usv1,usv10} | {usv2}"
+    )
+    # In one piece, but usv2 and usv3 each listen to nobody: neither hears the other.
+    rev = parse_graph(("usv2->usv1", "usv3->usv1"), three)
+    assert spanning_tree_problem(rev) == (
+        "fleet graph has no spanning tree: no boat is heard by all: {usv2} and {usv3} hear no "
+        "boat outside themselves"
+    )
+    with pytest.raises(ValueError, match=r"^graph: fleet graph has no spanning tree"):
+        FormationSpec(graph=("usv2->usv1", "usv3->usv1"), slots=dict.fromkeys(three, SLOT0))
 
 
 def test_speed_law_matches_closed_form_on_a_fixed_graph() -> None:

@@ -23,6 +23,7 @@ a = L cos(phi), l = L sin(phi), so a boat at bearing 135 deg sits behind on the 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Literal
@@ -92,7 +93,10 @@ class FormationSpec:
     def __post_init__(self) -> None:
         if not self.slots:
             raise ValueError("slots: a formation needs at least one boat")
-        parse_graph(self.graph, frozenset(self.slots))  # raises ValueError naming the edge
+        listens = parse_graph(self.graph, frozenset(self.slots))  # raises naming the edge
+        problem = spanning_tree_problem(listens)
+        if problem is not None:
+            raise ValueError(f"graph: {problem}")
 
     def slot(self, boat_id: str) -> Slot:
         return resolve_slot(self.slots[boat_id], self.bearing_positive)
@@ -154,6 +158,69 @@ def has_spanning_tree(listens: Mapping[str, frozenset[str]], live: frozenset[str
     if len(live) <= 1:
         return True
     return any(reachable_from(root, listens, live) >= live for root in live)
+
+
+def spanning_tree_problem(listens: Mapping[str, frozenset[str]]) -> str | None:
+    """None when the whole graph has a spanning tree (`has_spanning_tree`: some boat is heard,
+    directly or through others, by every boat), else one line naming the parts that keep it
+    from having one.
+
+    A graph in pieces names its connected pieces (`{usv1,usv2} | {usv3,usv4,usv5}`; a boat
+    without an edge is a piece of its own). A graph in one piece whose directed edges leave no
+    boat heard by all names the groups that hear no boat outside themselves: there are two or
+    more, and none of them hears another.
+    """
+    boats = frozenset(listens)
+    if has_spanning_tree(listens, boats):
+        return None
+    prefix = "fleet graph has no spanning tree: "
+    pieces = _pieces(listens)
+    if len(pieces) > 1:
+        return prefix + " | ".join(_boat_set(p) for p in pieces)
+    heard_by = {b: frozenset(reachable_from(b, listens, boats)) for b in boats}
+    hears = {b: frozenset(c for c in boats if b in heard_by[c]) for b in boats}
+    # b's group hears no one outside it when everyone b hears also hears b.
+    deaf = sorted({hears[b] for b in boats if hears[b] <= heard_by[b]}, key=_first_boat)
+    return (
+        prefix
+        + "no boat is heard by all: "
+        + " and ".join(_boat_set(g) for g in deaf)
+        + " hear no boat outside themselves"
+    )
+
+
+def _pieces(listens: Mapping[str, frozenset[str]]) -> list[frozenset[str]]:
+    """The connected pieces of the graph, edges taken both ways."""
+    links: dict[str, set[str]] = {b: set(s) for b, s in listens.items()}
+    for b, heard in listens.items():
+        for a in heard:
+            links[a].add(b)
+    left = set(links)
+    pieces = []
+    while left:
+        start = min(left, key=_natural)
+        piece, frontier = {start}, [start]
+        while frontier:
+            for other in links[frontier.pop()]:
+                if other not in piece:
+                    piece.add(other)
+                    frontier.append(other)
+        left -= piece
+        pieces.append(frozenset(piece))
+    return pieces
+
+
+def _natural(name: str) -> tuple[tuple[int, int | str], ...]:
+    """usv2 before usv10."""
+    return tuple((0, int(t)) if t.isdigit() else (1, t) for t in re.split(r"(\d+)", name) if t)
+
+
+def _first_boat(group: frozenset[str]) -> tuple[tuple[int, int | str], ...]:
+    return min(_natural(b) for b in group)
+
+
+def _boat_set(group: frozenset[str]) -> str:
+    return "{" + ",".join(sorted(group, key=_natural)) + "}"
 
 
 def laplacian(listens: Mapping[str, frozenset[str]], order: list[str]) -> list[list[float]]:
