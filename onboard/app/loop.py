@@ -37,6 +37,7 @@ from onboard.core.telemetry import Attitude, GlobalPosition
 from onboard.core.tick import RECORD_COLUMNS, OnboardCore, TickInput, TickResult
 from onboard.io.clock import Clock
 from onboard.io.fleet_agent import FleetAgent
+from onboard.io.link_health import LinkMonitor
 from onboard.io.mavlink_link import FlightControllerLink
 from onboard.io.peers import FleetLink, new_boot_epoch
 from onboard.io.records import CsvRecord, new_run_dir, prune_runs
@@ -197,6 +198,7 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
     notifier = ServiceNotifier(SdNotify.from_env())
     link = FlightControllerLink(cfg.link)
     link.open()
+    link_monitor = LinkMonitor(link)  # says what keeps the link from working, and when
     if cfg.records.tlog:
         link.start_tlog(str(run_dir / "mavlink.tlog"))
     recorder = (
@@ -251,10 +253,11 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
             onboard.step(now, on_time)
             stats.add(late, time.perf_counter() - t0, onboard.read_to_write_s)
             clock.tick_done(now)
+            for level, line in link_monitor.update(now):
+                log.log(level, "%s", line)
             # systemd: WATCHDOG=1 only from ticks that met their deadline (wall clock).
-            notifier.tick(
-                time.monotonic(), late < period, onboard.ready(now), onboard.status_line()
-            )
+            status = link_monitor.status(onboard.status_line())
+            notifier.tick(time.monotonic(), late < period, onboard.ready(now), status)
             if now - last_prune_s >= _PRUNE_INTERVAL_S:
                 prune_runs(ship.records_dir, round(cfg.records.max_total_mb * 1e6), keep=run_dir)
                 last_prune_s = now

@@ -24,7 +24,12 @@ pymavlink facts this relies on (2.4.50, read in ``mavutil.py``):
 
 from __future__ import annotations
 
+import grp
+import os
+import pwd
+import stat
 import struct
+import termios
 from collections.abc import Callable
 from typing import Any, BinaryIO
 
@@ -66,6 +71,59 @@ class TlogWriter:
         self._file.close()
 
 
+def serial_open_problem(device: str) -> str:
+    """Why the serial device `device` cannot be opened, in a few words with the remedy: what a
+    person reads when pyserial's open failed (pymavlink hides its exception behind FakeSerial).
+
+    Probes without side effects where it can (stat), and opens the device only when stat finds
+    it; a device that opens is closed at once.
+    """
+    try:
+        st = os.stat(device)
+    except (FileNotFoundError, NotADirectoryError):
+        return "no such device"
+    except OSError as exc:
+        return _strerror(exc)
+    if not stat.S_ISCHR(st.st_mode):
+        return "not a serial device (not a character device)"
+    try:
+        fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    except PermissionError:
+        return _permission_problem(st)
+    except OSError as exc:
+        return _strerror(exc)
+    try:
+        termios.tcgetattr(fd)
+    except termios.error:
+        return "not a serial port (not a terminal device)"
+    finally:
+        os.close(fd)
+    return "could not be opened (it opens now)"
+
+
+def _strerror(exc: OSError) -> str:
+    return (exc.strerror or str(exc)).lower()
+
+
+def _permission_problem(st: os.stat_result) -> str:
+    """Permission denied, and who is missing from which group (serial ports are root:dialout
+    0660 on Debian)."""
+    try:
+        group = grp.getgrgid(st.st_gid).gr_name
+    except KeyError:
+        group = str(st.st_gid)
+    try:
+        user = pwd.getpwuid(os.geteuid()).pw_name
+    except KeyError:
+        user = str(os.geteuid())
+    if st.st_gid in os.getgroups() or st.st_gid == os.getegid():
+        return f"permission denied (mode {stat.S_IMODE(st.st_mode):04o}, group {group})"
+    return (
+        f"permission denied: user {user} is not in group {group} "
+        f"(sudo usermod -aG {group} {user}, then log in again)"
+    )
+
+
 class FcTransport:
     """One mavutil connection, non-blocking both ways, plus the tlog.
 
@@ -85,6 +143,10 @@ class FcTransport:
         self._backlog = WriteBacklog(cfg.tx_backlog_max_bytes, count)
         self._tlog: TlogWriter | None = None
         self._last_reconnect_s: float | None = None
+        # Why the serial device would not open at the latest attempt (None: it did, or the
+        # link is not serial).
+        self.open_problem: str | None = None
+        self.bytes_received = 0
 
     # ---- lifecycle -------------------------------------------------------------------------
 
@@ -104,6 +166,7 @@ class FcTransport:
         conn.first_byte = False  # we speak MAVLink 2; mavutil must not switch dialects
         conn.WIRE_PROTOCOL_VERSION = "2.0"
         self._conn = conn
+        self.open_problem = serial_open_problem(cfg.device) if self.port_missing() else None
 
     def close(self) -> None:
         self.stop_tlog()
@@ -123,6 +186,10 @@ class FcTransport:
     @property
     def connected(self) -> bool:
         return self._conn is not None and not self.port_missing()
+
+    @property
+    def is_serial(self) -> bool:
+        return isinstance(self._conn, mavutil.mavserial)
 
     def port_missing(self) -> bool:
         """A serial connection whose device is not there (pymavlink's FakeSerial stand-in)."""
@@ -152,8 +219,10 @@ class FcTransport:
                 # Whatever was queued for the old port is stale: do not replay it.
                 self._count("reconnects", 1)
                 self._backlog.clear()
+                self.open_problem = None
             else:
                 self._count("reconnect_failed", 1)
+                self.open_problem = serial_open_problem(self.cfg.device)
 
     # ---- tlog ------------------------------------------------------------------------------
 
@@ -189,7 +258,10 @@ class FcTransport:
             self._count("read_error", 1)
             self.maybe_reconnect(now_s)
             return b""
-        return bytes(data) if data else b""
+        if not data:
+            return b""
+        self.bytes_received += len(data)
+        return bytes(data)
 
     def _serial_fd(self) -> int | None:
         conn = self._conn
