@@ -23,6 +23,8 @@ import math
 from dataclasses import replace
 from typing import Any
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
 from hil.faults import FaultSpec
 from hil.fc_emulator import ActuatorOutputs, FlightControllerEmulator, SensorSnapshot
 from hil.hilspec import HilSpec
@@ -69,6 +71,7 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     "override_active",
     "mode",  # Rover custom mode: 0 MANUAL, 4 HOLD
     "gcs_failsafe",
+    "armed",  # the flight controller is armed (it outputs trim while disarmed)
     "fix_type",  # what GPS_RAW_INT reports now
     "telemetry_muted",
     "link_cut",
@@ -77,6 +80,7 @@ TRUTH_COLUMNS: tuple[str, ...] = (
 
 _FIX_3D = 3
 _HDOP_OK = 0.8
+ARM_RETRY_S = 1.0  # the bench operator tries to arm again this long after a refusal
 
 Statustext = tuple[int, int, str]  # a whole received STATUSTEXT: (severity, src_system, text)
 
@@ -143,6 +147,7 @@ class SimulatedBoat:
         )
         self.sensors = SensorSuite(replace(hil.sensors, seed=hil.seed + index))
         self.emulator = FlightControllerEmulator(hil.emulator.emulator_config(hil.thrusters.kind))
+        self._arm_at_s = hil.emulator.arm_at_s  # next time the bench operator tries to arm
         # Every fault the scenario names for this boat; the link faults among them are for
         # whoever carries the bytes (the sensor and telemetry faults act here).
         self.faults: tuple[FaultSpec, ...] = tuple(f for f in hil.faults if f.applies_to(boat_id))
@@ -180,8 +185,20 @@ class SimulatedBoat:
             self.emulator.receive(data, t_s)
             inbox, self.emulator.inbox = self.emulator.inbox, []
             texts = self.tap.take(inbox)
+        self._bench_operator(t_s)
         self.outputs = self.emulator.outputs(t_s)
         return texts
+
+    def _bench_operator(self, t_s: float) -> None:
+        """The operator who arms the flight controller from `hil.emulator.arm_at_s` on, and
+        again a second after each refusal (sticks off neutral) or disarm (a reboot)."""
+        if self._arm_at_s is None or t_s < self._arm_at_s or self.emulator.armed:
+            return
+        self._arm_at_s = t_s + ARM_RETRY_S
+        if self.emulator.arm(t_s) == mavlink2.MAV_RESULT_ACCEPTED:
+            self._count("operator_armed")
+        else:
+            self._count("operator_arm_refused")
 
     def step(self, t_s: float, dt_s: float) -> None:
         assert self.outputs is not None
@@ -269,6 +286,7 @@ class SimulatedBoat:
             str(int(o.override_active)),
             str(o.mode),
             str(int(o.gcs_failsafe)),
+            str(int(o.armed)),
             str(self.fix_type),
             str(int(self.emulator.muted)),
             str(int(link_cut)),

@@ -33,9 +33,17 @@ Sources (ArduPilot master unless noted):
   ``get_scaled_throttle`` applies the inverse ``MOT_THST_EXPO`` curve. ``SRV_Channel``
   turns the scaled outputs into PWM around SERVOn_TRIM.
 
+* ``AP_MotorsUGV::output_regular``: a vehicle that is not skid-steered (the ``separate``
+  frame: motor and rudder) negates steering again while the throttle is negative, so with
+  ``PILOT_STEER_TYPE=0`` a rudder boat's steering is negated twice (no net effect) and a skid
+  boat's once (checked against Rover 4.7's SITL motorboat).
+* Arming (``AP_Arming``, ``MAV_CMD_COMPONENT_ARM_DISARM``): Rover boots disarmed and outputs
+  trim while disarmed; with ``ARMING_CHECK`` on, arming is refused while RC1 or RC3 (override
+  or not) is off neutral ("Arm: Roll (RC1) is not neutral", MAV_RESULT_FAILED).
+
 Not modelled: an RC receiver (without an override the sticks sit at trim), MOT_SLEWRATE and
-other actuator lag (the plant's actuator model owns those), the regular-steering reversal in
-``output_regular``, modes other than MANUAL and HOLD, parameters, missions, signing.
+other actuator lag (the plant's actuator model owns those), modes other than MANUAL and HOLD,
+the arming checks other than the sticks', parameters, missions, signing.
 
 Sensor values are put on the wire as a real flight controller would: float fields carry NaN
 and infinities unchanged; integer fields are converted like a Cortex-M ``VCVT`` (NaN -> 0,
@@ -76,6 +84,15 @@ STREAM_IDS: Mapping[str, int] = MappingProxyType(
 _ID_TO_STREAM = {msg_id: name for name, msg_id in STREAM_IDS.items()}
 
 _FLOAT32_MAX = 3.4028234663852886e38
+
+# param2 of MAV_CMD_COMPONENT_ARM_DISARM that skips the arming checks (AP_Arming).
+ARM_FORCE_MAGIC = 21196.0
+# SYS_STATUS sensor bits as Rover's SITL motorboat reports them disarmed with a 3D fix and no
+# fence enabled: the GEOFENCE bit is present and healthy but not enabled, so a ground station
+# (MAVProxy's fence module) sees no breach.
+SYS_STATUS_PRESENT = 322034735
+SYS_STATUS_ENABLED = 302088239
+SYS_STATUS_HEALTH = 51478831
 
 
 def _default_rates() -> Mapping[str, float]:
@@ -124,7 +141,9 @@ class EmulatorConfig:
     thrust_expo: float = 0.0  # MOT_THST_EXPO
     sched_loop_rate_hz: int = 50  # SCHED_LOOP_RATE
     default_rates_hz: Mapping[str, float] = field(default_factory=_default_rates)
-    armed: bool = True
+    # Rover boots disarmed; an operator arms it (MAV_CMD_COMPONENT_ARM_DISARM).
+    armed_at_start: bool = False
+    arming_check: bool = True  # ARMING_CHECK: refuse to arm with RC1 or RC3 off neutral
 
     def __post_init__(self) -> None:
         for name in ("system_id", "gcs_system_id"):
@@ -190,7 +209,8 @@ class SensorSnapshot:
 class ActuatorOutputs:
     """Motor commands after override timeout, failsafe, pilot-input rules and the mixer.
 
-    ``throttle`` and ``steering`` are what the mixer received, in [-1, 1]. ``left`` and
+    ``throttle`` and ``steering`` are what the mixer received, in [-1, 1] (for ``separate``,
+    ``steering`` is what the rudder gets, after ``output_regular``'s reversal). ``left`` and
     ``right`` are the skid motor outputs in [-1, 1] after MOT_THST_EXPO; for the ``separate``
     frame both equal the throttle output. ``servo_us`` holds SERVO1..SERVO16 (0 = unused).
     """
@@ -203,6 +223,7 @@ class ActuatorOutputs:
     mode: int
     override_active: bool
     gcs_failsafe: bool
+    armed: bool = True
 
 
 class _ByteSink:
@@ -304,6 +325,7 @@ class FlightControllerEmulator:
         self._failsafe_start_s: float | None = None
         self._failsafe_triggered = False
         self._mode = MODE_MANUAL
+        self._armed = self.cfg.armed_at_start
         # Integer microseconds, like ArduPilot's integer ms, so rates are exact over time.
         self._interval_us: dict[str, int | None] = {}
         self._next_due_us: dict[str, int] = {}
@@ -322,6 +344,10 @@ class FlightControllerEmulator:
     @property
     def mode(self) -> int:
         return self._mode
+
+    @property
+    def armed(self) -> bool:
+        return self._armed
 
     def stream_interval_s(self, name: str) -> float | None:
         interval_us = self._interval_us.get(name)
@@ -434,11 +460,52 @@ class FlightControllerEmulator:
         command = msg.command
         if command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_message_interval(msg.param1, msg.param2, msg.param3, now_s)
+        if command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not math.isfinite(msg.param1):
+                return int(mavlink2.MAV_RESULT_DENIED)
+            if msg.param1 == 0.0:
+                return self.disarm()
+            return self.arm(now_s, forced=msg.param2 == ARM_FORCE_MAGIC)
         if command == mavlink2.MAV_CMD_DO_SET_MODE:
             if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)):
                 return int(mavlink2.MAV_RESULT_DENIED)
             return self._set_mode(int(msg.param1), int(msg.param2))
         return int(mavlink2.MAV_RESULT_UNSUPPORTED)
+
+    def arm(self, now_s: float, forced: bool = False) -> int:
+        """AP_Arming::arm: with ARMING_CHECK on, RC1 (roll/steering) and RC3 (throttle) must
+        read neutral, override or not (AP_Arming_Rover's rc checks); refused with a STATUSTEXT
+        per failing stick and MAV_RESULT_FAILED. The magic force value skips the checks."""
+        if self._armed:
+            return int(mavlink2.MAV_RESULT_ACCEPTED)
+        if self.cfg.arming_check and not forced:
+            failures = [
+                f"Arm: {name} (RC{n}) is not neutral"
+                for name, n, index, rc, high in (
+                    ("Roll", 1, 0, self.cfg.steering_rc, 4500),
+                    ("Throttle", 3, 2, self.cfg.throttle_rc, 100),
+                )
+                if _pwm_to_angle_dz(self._stick_pwm(index, rc, now_s), rc, high) != 0
+            ]
+            if failures:
+                for text in failures:
+                    self._statustext(mavlink2.MAV_SEVERITY_CRITICAL, text)
+                self._count("arm_refused")
+                return int(mavlink2.MAV_RESULT_FAILED)
+        self._armed = True
+        self._count("armed")
+        return int(mavlink2.MAV_RESULT_ACCEPTED)
+
+    def disarm(self) -> int:
+        if self._armed:
+            self._armed = False
+            self._count("disarmed")
+        return int(mavlink2.MAV_RESULT_ACCEPTED)
+
+    def _stick_pwm(self, index: int, rc: RcInputParams, now_s: float) -> int:
+        """What an RC input reads: its override, or trim (no RC receiver is modelled)."""
+        override = self._override(index, now_s)
+        return override if override is not None else rc.trim_us
 
     def _set_mode(self, base_mode: int, custom_mode: int) -> int:
         if not base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -524,14 +591,17 @@ class FlightControllerEmulator:
         cfg = self.cfg
         steer_ov = self._override(0, now_s)
         thr_ov = self._override(2, now_s)
-        # No RC receiver in the loop: without an override a stick rests at trim.
-        steer_pwm = steer_ov if steer_ov is not None else cfg.steering_rc.trim_us
-        thr_pwm = thr_ov if thr_ov is not None else cfg.throttle_rc.trim_us
+        steer_pwm = self._stick_pwm(0, cfg.steering_rc, now_s)
+        thr_pwm = self._stick_pwm(2, cfg.throttle_rc, now_s)
         throttle = _pwm_to_angle_dz(thr_pwm, cfg.throttle_rc, 100) / 100.0
         steering = _pwm_to_angle_dz(steer_pwm, cfg.steering_rc, 4500) / 4500.0
         if cfg.pilot_steer_type == "default" and throttle < 0.0:
+            steering = -steering  # Mode::get_pilot_input
+        if cfg.frame == "separate" and throttle < 0.0:
+            # AP_MotorsUGV::output_regular: a non-skid vehicle's steering is negated again while
+            # reversing, so with PILOT_STEER_TYPE 0 the rudder gets the stick's own sign.
             steering = -steering
-        if self._mode == MODE_HOLD or not cfg.armed:
+        if self._mode == MODE_HOLD or not self._armed:
             throttle, steering = 0.0, 0.0
         servo = [0] * 16
         if cfg.frame == "skid":
@@ -543,7 +613,7 @@ class FlightControllerEmulator:
             left = right = self._scaled(throttle)
             servo[0] = _pwm_from_angle(steering * 4500.0, cfg.servo1, 4500.0)
             servo[2] = _pwm_from_angle(left * 100.0, cfg.servo3, 100.0)
-        if not cfg.armed:
+        if not self._armed:
             servo[0], servo[2] = cfg.servo1.trim_us, cfg.servo3.trim_us
         return ActuatorOutputs(
             throttle=throttle,
@@ -554,6 +624,7 @@ class FlightControllerEmulator:
             mode=self._mode,
             override_active=steer_ov is not None or thr_ov is not None,
             gcs_failsafe=self._failsafe_triggered,
+            armed=self._armed,
         )
 
     def _skid_mix(self, throttle: float, steering: float) -> tuple[float, float]:
@@ -636,11 +707,11 @@ class FlightControllerEmulator:
             base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             if self._mode == MODE_MANUAL:
                 base_mode |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-            if self.cfg.armed:
+            if self._armed:
                 base_mode |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
             if self._failsafe_triggered:
                 status = mavlink2.MAV_STATE_CRITICAL
-            elif self._mode == MODE_HOLD:
+            elif self._mode == MODE_HOLD or not self._armed:
                 status = mavlink2.MAV_STATE_STANDBY
             else:
                 status = mavlink2.MAV_STATE_ACTIVE
@@ -718,17 +789,13 @@ class FlightControllerEmulator:
                 _c_int((now_s - self._boot_time_s) * 1e6 % 2**32, 0, 2**32 - 1), 0, *servo
             )
         if name == "SYS_STATUS":
-            sensors = (
-                mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
-                | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                | mavlink2.MAV_SYS_STATUS_SENSOR_GPS
-                | mavlink2.MAV_SYS_STATUS_AHRS
-            )
-            health = sensors if s.fix_type >= 3 else sensors & ~mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+            health = SYS_STATUS_HEALTH
+            if s.fix_type < 3:
+                health &= ~mavlink2.MAV_SYS_STATUS_SENSOR_GPS
             voltage = s.battery_voltage_v
             return mav.sys_status_encode(
-                sensors,
-                sensors,
+                SYS_STATUS_PRESENT,
+                SYS_STATUS_ENABLED,
                 health,
                 150,
                 UINT16_MAX if voltage is None else _c_int(voltage * 1000.0, 0, UINT16_MAX - 1),

@@ -42,6 +42,11 @@ class EmulatorSpec:
     )  # RC_OVERRIDE_TIME
     gcs_failsafe_enabled: bool = True  # FS_GCS_ENABLE
     gcs_failsafe_timeout_s: float = num(default=5.0, min=0.0, max=120.0, unit="s")  # FS_GCS_TIMEOUT
+    # The FC boots disarmed, as Rover does. The bench operator arms it at this simulated time
+    # (retrying each second while the sticks are off neutral); null: nobody does, a ground
+    # station on the GCS port must (`usv-hil rig --gcs`).
+    arm_at_s: float | None = num(default=0.0, min=0.0, unit="s")
+    arming_check: bool = True  # ARMING_CHECK: refuse to arm with RC1 or RC3 off neutral
 
     def emulator_config(self, frame: ThrusterKind) -> EmulatorConfig:
         # MOT_THST_EXPO stays 0: the thruster model's thrust_expo is the end-to-end curve.
@@ -52,6 +57,7 @@ class EmulatorSpec:
             rc_override_timeout_s=self.rc_override_timeout_s,
             gcs_failsafe_enabled=self.gcs_failsafe_enabled,
             gcs_failsafe_timeout_s=self.gcs_failsafe_timeout_s,
+            arming_check=self.arming_check,
         )
 
 

@@ -93,7 +93,7 @@ def run(emu: FlightControllerEmulator, t0_s: float, t1_s: float, dt_s: float = 0
 
 
 def test_override_accepted_from_gcs() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     gcs = Encoder()
     emu.receive(gcs.heartbeat() + gcs.override(ch1=1600, ch3=1700), 1.0)
     out = emu.outputs(1.1)
@@ -108,7 +108,7 @@ def test_override_accepted_from_gcs() -> None:
 
 
 def test_override_ignored_from_another_sysid() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     emu.receive(Encoder(sysid=42).override(ch1=1900, ch3=1900), 1.0)
     out = emu.outputs(1.1)
     assert not out.override_active
@@ -118,13 +118,13 @@ def test_override_ignored_from_another_sysid() -> None:
 
 
 def test_override_for_another_vehicle_is_ignored() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     emu.receive(Encoder().override(ch1=1900, ch3=1900, target=7), 1.0)
     assert not emu.outputs(1.1).override_active
 
 
 def test_outputs_return_to_neutral_three_seconds_after_last_override() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     gcs = Encoder()
     emu.receive(gcs.override(ch1=1500, ch3=1900), 10.0)
     assert emu.outputs(12.999).throttle == 1.0
@@ -134,7 +134,7 @@ def test_outputs_return_to_neutral_three_seconds_after_last_override() -> None:
 
 
 def test_zero_releases_and_uint16_max_leaves_channel_unchanged() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     gcs = Encoder()
     emu.receive(gcs.override(ch1=1900, ch3=1900), 0.0)
     emu.receive(gcs.override(ch1=UINT16_MAX, ch3=0), 0.5)
@@ -144,7 +144,7 @@ def test_zero_releases_and_uint16_max_leaves_channel_unchanged() -> None:
 
 
 def test_manual_control_axes_as_rover_reads_them() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     gcs = Encoder()
     # y = steering, z = throttle: radio_min + (max - min) * (v + 1000) / 2000.
     emu.receive(gcs.manual_control(y=500, z=1000), 0.0)
@@ -161,7 +161,9 @@ def test_manual_control_axes_as_rover_reads_them() -> None:
 
 def test_steering_reverses_with_negative_throttle_by_default() -> None:
     for steer_type, expected_sign in (("default", -1.0), ("dir_unchanged", 1.0)):
-        emu = FlightControllerEmulator(EmulatorConfig(pilot_steer_type=steer_type))  # type: ignore[arg-type]
+        emu = FlightControllerEmulator(
+            EmulatorConfig(armed_at_start=True, pilot_steer_type=steer_type)
+        )  # type: ignore[arg-type]
         emu.receive(Encoder().override(ch1=1900, ch3=1100), 0.0)
         out = emu.outputs(0.1)
         assert out.throttle == -1.0
@@ -169,7 +171,7 @@ def test_steering_reverses_with_negative_throttle_by_default() -> None:
 
 
 def test_skid_mixer_and_saturation() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     gcs = Encoder()
     emu.receive(gcs.override(ch1=1900, ch3=1900), 0.0)
     out = emu.outputs(0.1)
@@ -185,7 +187,7 @@ def test_skid_mixer_and_saturation() -> None:
 
 
 def test_separate_frame_outputs() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig(frame="separate"))
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True, frame="separate"))
     emu.receive(Encoder().override(ch1=1100, ch3=1900), 0.0)
     out = emu.outputs(0.1)
     assert out.servo_us[0] == 1100  # steering full left
@@ -193,8 +195,80 @@ def test_separate_frame_outputs() -> None:
     assert out.left == out.right == 1.0
 
 
+def test_rudder_keeps_its_sign_in_reverse_and_skid_steering_is_negated_once() -> None:
+    """Rover 4.7 SITL motorboat: RC1 1700 gave SERVO1 1680 with RC3 at 1700 and at 1300
+    (Mode::get_pilot_input and AP_MotorsUGV::output_regular both negate while reversing)."""
+    rudder = FlightControllerEmulator(EmulatorConfig(armed_at_start=True, frame="separate"))
+    skid = FlightControllerEmulator(EmulatorConfig(armed_at_start=True, frame="skid"))
+    gcs = Encoder()
+    for t, ch3 in ((0.0, 1700), (1.0, 1300)):
+        frame = gcs.override(ch1=1700, ch3=ch3)
+        rudder.receive(frame, t)
+        skid.receive(frame, t)
+        out = rudder.outputs(t + 0.1)
+        assert out.servo_us[0] > 1500 and out.steering > 0.0  # same rudder side both ways
+        mixed = skid.outputs(t + 0.1)
+        assert (mixed.steering > 0.0) == (ch3 > 1500)  # negated once while reversing
+
+
+def _arm(emu: FlightControllerEmulator, t_s: float, force: bool = False) -> list[Any]:
+    gcs = Encoder()
+    gcs.mav.command_long_send(
+        1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196 if force else 0, 0, 0, 0, 0, 0
+    )
+    emu.receive(gcs.take(), t_s)
+    return run(emu, t_s, t_s + 0.01)
+
+
+def test_boots_disarmed_outputs_trim_and_refuses_to_arm_off_neutral() -> None:
+    emu = FlightControllerEmulator(EmulatorConfig(frame="separate"))
+    assert not emu.armed
+    hb = [m for m in run(emu, 0.0, 1.1) if m.get_type() == "HEARTBEAT"][-1]
+    assert not hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status == mavlink2.MAV_STATE_STANDBY
+    emu.receive(Encoder().override(ch1=1700, ch3=1600), 2.0)
+    out = emu.outputs(2.0)
+    assert (out.throttle, out.steering) == (0.0, 0.0)
+    assert out.servo_us[0] == out.servo_us[2] == 1500 and not out.armed
+    msgs = _arm(emu, 2.1)
+    acks = [m for m in msgs if m.get_type() == "COMMAND_ACK"]
+    assert acks[-1].result == mavlink2.MAV_RESULT_FAILED and not emu.armed
+    texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert "Arm: Roll (RC1) is not neutral" in texts
+    assert "Arm: Throttle (RC3) is not neutral" in texts
+    # Within the 30 us dead zone counts as neutral.
+    emu.receive(Encoder().override(ch1=1520, ch3=1490), 3.0)
+    acks = [m for m in _arm(emu, 3.1) if m.get_type() == "COMMAND_ACK"]
+    assert acks[-1].result == mavlink2.MAV_RESULT_ACCEPTED and emu.armed
+    emu.receive(Encoder().override(ch1=1700, ch3=1700), 3.2)
+    assert emu.outputs(3.3).throttle > 0.0
+    emu.reboot(4.0)
+    assert not emu.armed  # a reboot comes back disarmed
+
+
+def test_forced_arm_skips_the_stick_check() -> None:
+    emu = FlightControllerEmulator(EmulatorConfig())
+    emu.receive(Encoder().override(ch1=1700, ch3=1700), 0.0)
+    _arm(emu, 0.1, force=True)
+    assert emu.armed and emu.outputs(0.2).throttle > 0.0
+
+
+def test_sys_status_shows_no_fence_breach_to_a_ground_station() -> None:
+    """MAVProxy's fence module says "fence breach" when the GEOFENCE health bit drops."""
+    emu = FlightControllerEmulator(EmulatorConfig())
+    emu.receive(Encoder().set_interval(mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 100_000), 0.0)
+    status = [m for m in run(emu, 0.0, 0.5) if m.get_type() == "SYS_STATUS"][-1]
+    fence = mavlink2.MAV_SYS_STATUS_GEOFENCE
+    assert status.onboard_control_sensors_present & fence
+    assert status.onboard_control_sensors_health & fence
+    assert not status.onboard_control_sensors_enabled & fence
+    assert status.onboard_control_sensors_health & mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+
+
 def test_gcs_failsafe_neutralises_and_holds() -> None:
-    cfg = EmulatorConfig(rc_override_timeout_s=-1.0)  # isolate the failsafe from the timeout
+    cfg = EmulatorConfig(
+        armed_at_start=True, rc_override_timeout_s=-1.0
+    )  # isolate the failsafe from the timeout
     emu = FlightControllerEmulator(cfg)
     gcs = Encoder()
     assert not emu.gcs_failsafe_active(100.0)  # never seen: never failsafe
@@ -221,7 +295,7 @@ def test_gcs_failsafe_neutralises_and_holds() -> None:
 
 def test_failsafe_action_none_only_clears_overrides() -> None:
     emu = FlightControllerEmulator(
-        EmulatorConfig(rc_override_timeout_s=-1.0, failsafe_action="none")
+        EmulatorConfig(armed_at_start=True, rc_override_timeout_s=-1.0, failsafe_action="none")
     )
     gcs = Encoder()
     emu.receive(gcs.heartbeat() + gcs.override(ch1=1500, ch3=1900), 0.0)
@@ -234,7 +308,7 @@ def count(messages: list[Any], mtype: str) -> int:
 
 
 def test_message_interval_request_is_honoured() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     gcs = Encoder()
     msg_id = mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
     emu.receive(gcs.set_interval(msg_id, 50_000), 0.0)  # 20 Hz
@@ -249,7 +323,7 @@ def test_message_interval_request_is_honoured() -> None:
 
 
 def test_forty_hz_is_accepted_and_faster_is_refused() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     gcs = Encoder()
     att = mavlink2.MAVLINK_MSG_ID_ATTITUDE
     emu.receive(gcs.set_interval(att, 25_000), 0.0)  # 40 Hz = 80 % of SCHED_LOOP_RATE 50
@@ -280,7 +354,7 @@ def test_forty_hz_is_accepted_and_faster_is_refused() -> None:
 def test_message_interval_edge_cases(
     msg_id: int, interval_us: float, p3: float, result: int, interval_s: float | None
 ) -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     emu.receive(Encoder().set_interval(msg_id, interval_us, p3), 0.0)
     acks = [m for m in run(emu, 0.0, 0.01) if m.get_type() == "COMMAND_ACK"]
     assert [a.result for a in acks] == [result]
@@ -289,7 +363,7 @@ def test_message_interval_edge_cases(
 
 
 def test_reboot_restores_default_rates() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     emu.receive(Encoder().set_interval(mavlink2.MAVLINK_MSG_ID_ATTITUDE, 50_000), 0.0)
     assert emu.stream_interval_s("ATTITUDE") == pytest.approx(0.05)
     emu.reboot(5.0)
@@ -298,7 +372,7 @@ def test_reboot_restores_default_rates() -> None:
 
 
 def test_telemetry_muted() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     emu.muted = True
     assert emu.tick(0.0, SENSORS) == b""
     emu.muted = False
@@ -306,7 +380,7 @@ def test_telemetry_muted() -> None:
 
 
 def test_telemetry_content_and_units() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     msgs = {m.get_type(): m for m in decode_all(emu.tick(0.0, SENSORS))}
     assert set(msgs) == {
         "HEARTBEAT",
@@ -332,7 +406,7 @@ def test_telemetry_content_and_units() -> None:
 
 
 def test_broken_sensor_values_go_on_the_wire_without_raising() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     broken = replace(
         SENSORS, lat_deg=math.nan, yaw_rad=math.nan, yawspeed_rad_s=math.inf, vn_mps=1e9
     )
@@ -350,7 +424,7 @@ def assert_no_internal_error(emu: FlightControllerEmulator) -> None:
 @settings(max_examples=200, deadline=None)
 @given(data=st.binary(max_size=2000), chunk=st.integers(min_value=1, max_value=300))
 def test_arbitrary_bytes_never_raise(data: bytes, chunk: int) -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     gcs = Encoder()
     for k in range(0, len(data), chunk):
         emu.receive(data[k : k + chunk], 0.0)
@@ -382,7 +456,7 @@ def test_an_exception_inside_the_emulator_fails_the_check(
         def feed(self, data: bytes) -> Any:
             raise RuntimeError("emulator bug")
 
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     if target == "_scanner":
         monkeypatch.setattr(emu, "_scanner", Broken())
     else:
@@ -398,7 +472,7 @@ def test_an_exception_inside_the_emulator_fails_the_check(
 @given(seed=st.integers(min_value=0, max_value=2**32 - 1))
 def test_valid_frames_survive_interleaved_garbage(seed: int) -> None:
     rng = random.Random(seed)
-    emu = FlightControllerEmulator(EmulatorConfig(rc_override_timeout_s=-1.0))
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True, rc_override_timeout_s=-1.0))
     gcs = Encoder()
     stream = bytearray()
     n_frames = 60
@@ -418,7 +492,7 @@ def test_valid_frames_survive_interleaved_garbage(seed: int) -> None:
 
 
 def test_split_frames_reassemble() -> None:
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     gcs = Encoder()
     data = b"".join(gcs.override(1600, 1600) for _ in range(20))
     for b in data:

@@ -72,7 +72,7 @@ class Pair:
 
     def __init__(self, cfg: LinkConfig = CFG, emu_cfg: EmulatorConfig | None = None) -> None:
         self.session = FcSession(cfg)
-        self.emu = FlightControllerEmulator(emu_cfg or EmulatorConfig())
+        self.emu = FlightControllerEmulator(emu_cfg or EmulatorConfig(armed_at_start=True))
         self.t = 0.0
         self.k = 0
         self.telemetry: list[Any] = []
@@ -112,7 +112,7 @@ class Pair:
 
 def test_first_heartbeat_starts_the_rate_requests_one_at_a_time() -> None:
     session = FcSession(CFG)
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     assert not session.fc_alive(0.0) and not session.rates_pending
     session.receive(emu.tick(0.0, SENSORS), 0.0)
     assert session.fc_alive(0.0) and session.counters["fc_connected"] == 1
@@ -149,7 +149,7 @@ def test_all_rates_are_acknowledged_and_the_streams_run_at_them() -> None:
 def test_a_refused_rate_is_recorded_and_the_round_goes_on() -> None:
     cfg = LinkConfig(device="x", telemetry_rates_hz={"ATTITUDE": 40.0, "GPS_RAW_INT": 5.0})
     # SCHED_LOOP_RATE 25 Hz: 40 Hz is faster than 80 % of it, so Rover refuses.
-    pair = Pair(cfg, EmulatorConfig(sched_loop_rate_hz=25))
+    pair = Pair(cfg, EmulatorConfig(armed_at_start=True, sched_loop_rate_hz=25))
     pair.until(lambda: pair.session.fc_alive(pair.t) and not pair.session.rates_pending, 2.0)
     assert pair.session.rate_results == {
         "ATTITUDE": mavlink2.MAV_RESULT_DENIED,
@@ -176,7 +176,9 @@ def test_a_lost_request_is_retried_after_the_retry_interval() -> None:
 
 def test_no_retry_while_the_fc_is_silent() -> None:
     session = FcSession(CFG)
-    session.receive(FlightControllerEmulator(EmulatorConfig()).tick(0.0, SENSORS), 0.0)
+    session.receive(
+        FlightControllerEmulator(EmulatorConfig(armed_at_start=True)).tick(0.0, SENSORS), 0.0
+    )
     assert len(rate_requests(decode_frames(session.take_outbox()))) == 1
     session.tick(0.4)
     assert session.take_outbox() == []
@@ -271,8 +273,10 @@ def test_the_rx_tap_sees_every_valid_frame_before_any_filter() -> None:
     session = FcSession(CFG)
     tapped: list[bytes] = []
     session.rx_frame_tap = tapped.append
-    ours = FlightControllerEmulator(EmulatorConfig()).tick(0.0, SENSORS)
-    theirs = FlightControllerEmulator(EmulatorConfig(system_id=7)).tick(0.0, SENSORS)
+    ours = FlightControllerEmulator(EmulatorConfig(armed_at_start=True)).tick(0.0, SENSORS)
+    theirs = FlightControllerEmulator(EmulatorConfig(armed_at_start=True, system_id=7)).tick(
+        0.0, SENSORS
+    )
     session.receive(b"\x00garbage" + ours + theirs, 0.0)
     assert tapped == split_frames(ours) + split_frames(theirs)
     assert session.counters["drop_other_sysid"] == len(split_frames(theirs))
@@ -287,7 +291,7 @@ def test_arbitrary_bytes_never_raise_and_good_frames_still_come_through(
     session = FcSession(CFG)
     for k in range(0, len(data), chunk):
         session.receive(data[k : k + chunk], 0.0)
-    good = FlightControllerEmulator(EmulatorConfig()).tick(1.0, SENSORS)
+    good = FlightControllerEmulator(EmulatorConfig(armed_at_start=True)).tick(1.0, SENSORS)
     # Zeros first: a stray start byte in the garbage may claim up to 280 bytes.
     got = session.receive(bytes(300) + good, 1.0)
     assert any(isinstance(m, Heartbeat) for m in got)
@@ -301,7 +305,12 @@ def test_an_internal_error_is_counted_not_raised(monkeypatch: pytest.MonkeyPatch
         raise RuntimeError("session bug")
 
     monkeypatch.setattr(session, "_handle_rx", boom)
-    assert session.receive(FlightControllerEmulator(EmulatorConfig()).tick(0.0, SENSORS), 0.0) == []
+    assert (
+        session.receive(
+            FlightControllerEmulator(EmulatorConfig(armed_at_start=True)).tick(0.0, SENSORS), 0.0
+        )
+        == []
+    )
     assert session.counters["internal_error"] == 1
 
 
@@ -310,7 +319,7 @@ def test_an_internal_error_is_counted_not_raised(monkeypatch: pytest.MonkeyPatch
 
 def test_rc_override_reaches_the_emulators_mixer() -> None:
     session = FcSession(CFG)
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     cmd = session.send_command(-0.5, 0.3)
     (msg,) = decode_frames(session.take_outbox())
     assert msg.get_type() == "RC_CHANNELS_OVERRIDE"
@@ -331,7 +340,7 @@ def test_rc_override_reaches_the_emulators_mixer() -> None:
 
 def test_manual_control_axes_and_release() -> None:
     session = FcSession(LinkConfig(device="x", command="manual_control"))
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     session.send_command(0.6, -0.4)
     (msg,) = decode_frames(session.take_outbox())
     assert msg.get_type() == "MANUAL_CONTROL" and msg.target == 1
@@ -349,7 +358,7 @@ def test_manual_control_axes_and_release() -> None:
 
 def test_heartbeats_set_mode_and_named_floats() -> None:
     session = FcSession(CFG)
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     session.send_heartbeat()
     heartbeats = decode_frames(session.take_outbox())
     assert [m.get_type() for m in heartbeats] == ["HEARTBEAT"] * CFG.command_copies
@@ -372,7 +381,7 @@ def test_heartbeats_set_mode_and_named_floats() -> None:
 
 def test_a_long_statustext_arrives_whole_and_capped() -> None:
     session = FcSession(CFG)
-    emu = FlightControllerEmulator(EmulatorConfig())
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     session.send_statustext(mavlink2.MAV_SEVERITY_WARNING, "fence margin breach " * 5)
     session.send_statustext(mavlink2.MAV_SEVERITY_INFO, "ok")
     session.send_statustext(mavlink2.MAV_SEVERITY_INFO, "z" * 500)
@@ -444,3 +453,31 @@ def test_the_plain_mavlink_numbers_are_the_dialects() -> None:
     assert link_config.MAV_COMP_ID_ONBOARD_COMPUTER == mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER
     assert telemetry.MAV_MODE_FLAG_SAFETY_ARMED == mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
     assert (telemetry.ROVER_MODE_MANUAL, telemetry.ROVER_MODE_HOLD) == (MODE_MANUAL, MODE_HOLD)
+
+
+# ---- steering while reversing ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["separate", "skid"])
+def test_braking_turns_the_way_the_controller_asked(kind: str) -> None:
+    """Reverse thrust (braking on a speed step down) with a starboard yaw command: the FC's
+    outputs turn starboard for both thruster kinds (Rover negates a rudder boat's steering
+    twice while reversing and a skid boat's once)."""
+    session = FcSession(CFG, thruster_kind=kind)  # type: ignore[arg-type]
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True, frame=kind))  # type: ignore[arg-type]
+    session.send_command(-0.6, 0.3)
+    emu.receive(b"".join(session.take_outbox()), 0.0)
+    out = emu.outputs(0.0)
+    assert out.throttle < 0.0
+    turning = out.steering if kind == "separate" else 0.5 * (out.left - out.right)
+    assert turning > 0.0
+
+
+def test_a_skid_compensation_on_a_rudder_boat_turns_the_wrong_way() -> None:
+    """What the single flip of a skid boat does on a rudder boat: the rudder goes the wrong
+    way whenever it reverses (the case the thruster kind decides)."""
+    session = FcSession(CFG, thruster_kind="skid")
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True, frame="separate"))
+    session.send_command(-0.6, 0.3)
+    emu.receive(b"".join(session.take_outbox()), 0.0)
+    assert emu.outputs(0.0).steering < 0.0

@@ -78,7 +78,7 @@ class Rig:
     ) -> None:
         self.path = tmp_path / "fc"
         self.transport = PtyTransport(self.path)
-        self.emu = FlightControllerEmulator(emu_cfg or EmulatorConfig())
+        self.emu = FlightControllerEmulator(emu_cfg or EmulatorConfig(armed_at_start=True))
         self.t = 0.0
         self.link = FlightControllerLink(
             LinkConfig(device=str(self.path), **link_kwargs), wall_clock_s=lambda: EPOCH_S + self.t
@@ -232,7 +232,7 @@ def test_override_stops_three_seconds_after_the_companion_goes_quiet(rig_factory
 
 
 def test_gcs_failsafe_then_recovery_through_the_link(rig_factory: Any) -> None:
-    rig = rig_factory(emu_cfg=EmulatorConfig(rc_override_timeout_s=-1.0))
+    rig = rig_factory(emu_cfg=EmulatorConfig(armed_at_start=True, rc_override_timeout_s=-1.0))
     rig.command = (0.5, 0.0)
     rig.until(lambda: rig.emu.outputs(rig.t).throttle > 0.4, 3.0)
     rig.command, rig.heartbeat = None, False  # the companion dies
@@ -311,7 +311,7 @@ def test_link_survives_an_emulator_restart_on_the_same_path(rig_factory: Any) ->
     assert rig.link.counters.get("read_error", 0) > 0
     assert not rig.link.fc_alive(rig.t)
     rig.transport = PtyTransport(rig.path)  # restarted: a new pty behind the same symlink
-    rig.emu = FlightControllerEmulator(EmulatorConfig(), boot_time_s=rig.t)
+    rig.emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True), boot_time_s=rig.t)
     rig.until(lambda: rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.025), 5.0)
     assert rig.link.counters["reconnects"] >= 1 and rig.link.counters["fc_connected"] == 2
     assert "internal_error" not in rig.link.counters
@@ -327,7 +327,7 @@ def test_link_opened_before_the_fc_exists_connects_when_it_appears(tmp_path: Pat
             link.send_heartbeat()
         assert not link.connected and link.counters["reconnect_failed"] >= 2
         with PtyTransport(path) as transport:
-            emu = FlightControllerEmulator(EmulatorConfig())
+            emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
             t = 3.0
             real_deadline = time.monotonic() + REAL_BUDGET_S
             while not link.fc_alive(t):
@@ -359,7 +359,7 @@ def test_garbage_from_the_fc_side_never_raises(rig_factory: Any) -> None:
 
 def test_messages_from_another_system_are_dropped(rig_factory: Any) -> None:
     rig = rig_factory()
-    other = FlightControllerEmulator(EmulatorConfig(system_id=7))
+    other = FlightControllerEmulator(EmulatorConfig(armed_at_start=True, system_id=7))
     for k in range(1, 300):
         rig.transport.write(other.tick(k * 0.01, SENSORS))
         rig.step()
@@ -501,7 +501,7 @@ def test_link_over_udp(tmp_path: Path) -> None:
         link = FlightControllerLink(LinkConfig(device=f"udpout:{host}:{port}"))
         link.open()
         try:
-            emu = FlightControllerEmulator(EmulatorConfig())
+            emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
             t = 0.0
             real_deadline = time.monotonic() + REAL_BUDGET_S
             # The emulator answers whoever spoke last, so the companion speaks first.
@@ -546,7 +546,7 @@ def test_a_stalled_fc_port_drops_whole_frames_without_blocking(tmp_path: Path) -
             assert time.monotonic() - t0 < 2.0
             sent, dropped = link.counters["tx_frames"], link.counters["tx_dropped_chunks"]
             assert dropped > 0 and sent + dropped == 3000
-            emu = FlightControllerEmulator(EmulatorConfig())
+            emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
             real_deadline = time.monotonic() + REAL_BUDGET_S
             while emu.counters.get("rx_RC_CHANNELS_OVERRIDE", 0) < sent:
                 select.select([transport.fileno()], [], [], 0.01)

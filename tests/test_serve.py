@@ -692,7 +692,9 @@ def test_scenario_hil_section_defaults_and_unknown_boat() -> None:
 
 def test_skid_forces_from_motor_outputs_match_the_thruster_model() -> None:
     cfg = ThrusterConfig("skid", 10.0, 5.0, lever_arm_m=0.4)
-    emu = FlightControllerEmulator(EmulatorConfig(frame="skid", rc_override_timeout_s=-1.0))
+    emu = FlightControllerEmulator(
+        EmulatorConfig(armed_at_start=True, frame="skid", rc_override_timeout_s=-1.0)
+    )
     enc: Any = mavlink2.MAVLink(None, srcSystem=255, srcComponent=191)
     for steer_us, thr_us in ((1500, 1900), (1700, 1700), (1300, 1600), (1900, 1300)):
         chans = [steer_us, UINT16_MAX, thr_us] + [UINT16_MAX] * 5 + [0] * 10

@@ -122,6 +122,7 @@ class Onboard:
         return TickInput(
             now_s, t_fleet_s, on_time, timed, self.link.fc_alive(now_s),
             hb.custom_mode if hb is not None else None, peers,
+            hb.armed if hb is not None else None,
         )  # fmt: skip
 
     def apply(self, result: TickResult) -> None:
@@ -196,7 +197,7 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
         log.info("records: removed %d oldest run(s) to stay under %g MB", len(removed),
                  cfg.records.max_total_mb)  # fmt: skip
     notifier = ServiceNotifier(SdNotify.from_env())
-    link = FlightControllerLink(cfg.link)
+    link = FlightControllerLink(cfg.link, thruster_kind=cfg.thrusters.kind)
     link.open()
     link_monitor = LinkMonitor(link)  # says what keeps the link from working, and when
     if cfg.records.tlog:

@@ -6,7 +6,13 @@ STATUSTEXT and logs once on entry and once on recovery. Recovery is automatic on
 been clear for `recovery_s`, so a flickering link does not make the thrusters flicker with it.
 
 Priority when several causes hold at once (the first wins, so the operator is told the root
-cause): link lost > GNSS lost > estimator fault > loop overrun.
+cause): link lost > FC mode > disarmed > GNSS lost > estimator fault > loop overrun.
+
+Two of the states are the flight controller's, not faults of ours: `fc-mode` (the FC is not in
+MANUAL, so our overrides do not reach the thrusters: an operator chose another mode, or a
+failsafe of the FC's own did) and `disarmed` (Rover boots disarmed; it outputs trim and refuses
+to arm while the sticks are off neutral). Both command neutral and hold the guidance and
+controller states; leaving either restarts the autopilot from where the boat is.
 """
 
 from __future__ import annotations
@@ -26,6 +32,23 @@ class Mode(enum.Enum):
     OVERRUN = "overrun"  # our own loop missed its deadlines
     PATH_COMPLETE = "path-complete"  # end of the path: stopped
     STOPPING = "stopping"  # shutting down
+    DISARMED = "disarmed"  # the flight controller is disarmed: neutral until an operator arms
+    FC_MODE = "fc-mode"  # the flight controller is not in MANUAL: our overrides do nothing
+
+
+# NAMED_VALUE_FLOAT "state": a fixed number per state (docs/ground-station.md), never reused.
+MODE_CODE = {
+    Mode.STARTING: 0,
+    Mode.ACTIVE: 1,
+    Mode.LINK_LOST: 2,
+    Mode.GNSS_LOST: 3,
+    Mode.ESTIMATOR_FAULT: 4,
+    Mode.OVERRUN: 5,
+    Mode.PATH_COMPLETE: 6,
+    Mode.STOPPING: 7,
+    Mode.DISARMED: 8,
+    Mode.FC_MODE: 9,
+}
 
 
 SAFE_MODES = frozenset(Mode) - {Mode.ACTIVE}
@@ -60,6 +83,8 @@ class Health:
     estimator_ok: bool
     loop_on_time: bool
     reason: str = ""  # detail for the failing cause, e.g. "fix type 1 < 3"
+    fc_mode_ok: bool = True  # the FC is in MANUAL
+    armed: bool = True  # the FC is armed
     # A start-up check that holds the boat in STARTING (e.g. outside its fence); once running,
     # the fence's own layers handle a breach, so this never causes a failsafe.
     start_blocker: str = ""
@@ -73,13 +98,17 @@ class Transition:
     reason: str
 
     def text(self) -> str:
-        """A STATUSTEXT-sized line (<= 50 characters where it can be)."""
-        return f"{self.new.value}: {self.reason}"[:50] if self.reason else self.new.value
+        """The state and why, e.g. `fc-mode: HOLD, operator has control`."""
+        return f"{self.new.value}: {self.reason}" if self.reason else self.new.value
 
 
 def _cause(h: Health) -> Mode | None:
     if not h.link_ok:
         return Mode.LINK_LOST
+    if not h.fc_mode_ok:
+        return Mode.FC_MODE
+    if not h.armed:
+        return Mode.DISARMED
     if not h.gnss_ok:
         return Mode.GNSS_LOST
     if not h.estimator_ok:
@@ -119,7 +148,7 @@ class Supervisor:
         cause = _cause(health)
         if cause is not None:
             self._clear_since_s = None
-            if self.mode is Mode.STARTING:
+            if self.mode is Mode.STARTING and cause is not Mode.DISARMED:
                 self.waiting_for = health.reason or cause.value  # not a failsafe: not yet up
                 self.reason = f"waiting for {self.waiting_for}"
                 return None
@@ -132,9 +161,12 @@ class Supervisor:
             return None
         if self._clear_since_s is None:
             self._clear_since_s = t_s
-        if t_s - self._clear_since_s >= self.cfg.recovery_s or self.mode is Mode.STARTING:
-            starting = self.mode is Mode.STARTING
-            reason = "engaged" if starting else f"recovered from {self.mode.value}"
+        # Arming is an operator's deliberate act: engaged at once, like a start.
+        at_once = self.mode in (Mode.STARTING, Mode.DISARMED)
+        if t_s - self._clear_since_s >= self.cfg.recovery_s or at_once:
+            reason = {Mode.STARTING: "engaged", Mode.DISARMED: "armed, engaged"}.get(
+                self.mode, f"recovered from {self.mode.value}"
+            )
             return self._go(t_s, Mode.ACTIVE, reason)
         return None
 

@@ -12,6 +12,16 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128  # MAV_MODE_FLAG (MAVLink common.xml)
 # Rover's mode numbers (Rover/mode.h): MANUAL passes our overrides to the thrusters.
 ROVER_MODE_MANUAL = 0
 ROVER_MODE_HOLD = 4
+ROVER_MODE_NAMES = {
+    0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE",
+    8: "DOCK", 9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED",
+    16: "INITIALISING",
+}  # fmt: skip
+
+
+def rover_mode_name(custom_mode: int) -> str:
+    """Rover's name for a mode number, as a ground station shows it (`mode 42` if unknown)."""
+    return ROVER_MODE_NAMES.get(custom_mode, f"mode {custom_mode}")
 
 
 @dataclass(frozen=True)

@@ -52,15 +52,24 @@ from onboard.core.separation import (
     SeparationOutput,
     neighbour_from_sample,
 )
-from onboard.core.supervisor import FailsafeConfig, Health, Mode, Supervisor, Transition
+from onboard.core.supervisor import (
+    MODE_CODE,
+    FailsafeConfig,
+    Health,
+    Mode,
+    Supervisor,
+    Transition,
+)
 from onboard.core.telemetry import (
     ROVER_MODE_HOLD,
     ROVER_MODE_MANUAL,
     Attitude,
     GlobalPosition,
     GpsRaw,
+    ServoOutput,
     StatusText,
     Telemetry,
+    rover_mode_name,
 )
 from onboard.core.thrusters import ThrusterConfig, forces_to_normalised, normalised_to_forces
 from onboard.core.vessel import VesselModel, VesselParams
@@ -86,6 +95,10 @@ WAITING_REPORT_INTERVAL_S = 5.0
 # A fence give-up is repeated this often, at the highest severity, until someone comes.
 GIVE_UP_ALARM_INTERVAL_S = 10.0
 HEARTBEAT_INTERVAL_S = 1.0
+# SERVO_OUTPUT_RAW this recent showing trim on SERVO1 and SERVO3 means the FC applies no thrust
+# (disarmed, HOLD, a failsafe): the estimator then predicts with none, whatever we command.
+SERVO_REPORT_FRESH_S = 1.5
+SERVO_TRIM_TOLERANCE_US = 5
 # A period is due this much early, so that a tick landing a float's width short still counts.
 _DUE_SLACK_S = 1e-6
 
@@ -121,6 +134,7 @@ class TickSetup:
     fence: FenceConfig = field(default_factory=FenceConfig)
     fence_area: AllowedArea | None = None
     publish_rate_hz: float = 10.0  # fleet samples, when in a fleet
+    servo_trim_us: tuple[int, int] = (1500, 1500)  # SERVO1_TRIM, SERVO3_TRIM on the FC
     record: bool = True
     separation: SeparationConfig | None = None  # None: no collision avoidance (no fleet)
 
@@ -138,6 +152,7 @@ class TickInput:
     fc_alive: bool = False  # the FC's heartbeat is fresh
     fc_mode: int | None = None  # custom_mode of the FC's newest heartbeat
     peers: PeerInbox | None = None  # fleet payloads received since the last tick
+    fc_armed: bool | None = None  # the newest heartbeat's armed flag (None: not known)
 
 
 @dataclass(frozen=True, slots=True)
@@ -272,6 +287,8 @@ class OnboardCore:
         # Flight-controller mode: who put it out of MANUAL decides whether we ask for it back.
         self._operator_has_control = False
         self._last_fc_failsafe_s = -math.inf  # the FC's own "... Failsafe" STATUSTEXT
+        self._servo_neutral_s: float | None = None  # newest SERVO_OUTPUT_RAW at trim: when
+        self.fc_outputs_neutral_ticks = 0  # ticks we commanded thrust the FC did not apply
 
     # ---- the tick ----------------------------------------------------------------------------
 
@@ -329,6 +346,13 @@ class OnboardCore:
             # Thrust (or neutral, in every safe state) at the link's command rate.
             out.command = (throttle, steering)
             self._applied = normalised_to_forces(self.setup.thrusters, throttle, steering)
+            if inp.fc_armed is False or (
+                self._applied != (0.0, 0.0) and self._fc_outputs_neutral(now_s)
+            ):
+                # The FC outputs trim whatever we ask: the boat gets no thrust.
+                if self._applied != (0.0, 0.0):
+                    self.fc_outputs_neutral_ticks += 1
+                self._applied = (0.0, 0.0)
         if self.coordinator is not None and self.schedule.due(
             "publish", t_fleet_s, 1.0 / self.setup.publish_rate_hz
         ):
@@ -379,6 +403,8 @@ class OnboardCore:
             elif isinstance(msg, GpsRaw):
                 self._predict_to(t_msg)
                 self._on_gps_raw(t_msg, msg)
+            elif isinstance(msg, ServoOutput):
+                self._on_servo_output(now_s, msg)
             elif isinstance(msg, StatusText):
                 out.log.append(LogLine(SEVERITY_INFO, f"flight controller: {msg.text}"))
                 text = msg.text.lower()
@@ -392,6 +418,20 @@ class OnboardCore:
         if t_s > self._predicted_s:
             self.estimator.predict(t_s, *self._applied)
             self._predicted_s = t_s
+
+    def _on_servo_output(self, now_s: float, msg: ServoOutput) -> None:
+        servo = msg.servo_us
+        trim1, trim3 = self.setup.servo_trim_us
+        at_trim = (
+            len(servo) >= 3
+            and abs(servo[0] - trim1) <= SERVO_TRIM_TOLERANCE_US
+            and abs(servo[2] - trim3) <= SERVO_TRIM_TOLERANCE_US
+        )
+        self._servo_neutral_s = now_s if at_trim else None
+
+    def _fc_outputs_neutral(self, now_s: float) -> bool:
+        seen = self._servo_neutral_s
+        return seen is not None and now_s - seen <= SERVO_REPORT_FRESH_S
 
     def _on_gps_raw(self, t_s: float, msg: GpsRaw) -> None:
         key = (msg.time_usec, msg.lat_deg, msg.lon_deg)
@@ -427,14 +467,18 @@ class OnboardCore:
         fs = self.setup.failsafe
         reasons = []
         link_ok = self._last_rx_s is not None and now_s - self._last_rx_s <= fs.link_timeout_s
+        fc_mode_ok = armed = True
         if not link_ok:
             reasons.append("no telemetry")
         elif not inp.fc_alive:
             link_ok = False
             reasons.append("no flight-controller heartbeat")
         elif (why_mode := self._fc_mode_problem(now_s, inp.fc_mode, out)) is not None:
-            link_ok = False  # our commands would not reach the thrusters
+            fc_mode_ok = False  # our commands would not reach the thrusters
             reasons.append(why_mode)
+        elif inp.fc_armed is False:
+            armed = False
+            reasons.append("arm the FC to start")
         gnss_ok = self.last_fix_s is not None and now_s - self.last_fix_s <= fs.gnss_timeout_s
         if not gnss_ok:
             reasons.append(self._fix_reason)
@@ -452,7 +496,10 @@ class OnboardCore:
                 else f"{-fence_state.margin_m:.0f} m outside the fence"
             )
         reason = reasons[0] if reasons else ""
-        return Health(link_ok, gnss_ok, estimator_ok, inp.on_time, reason, blocker)
+        return Health(
+            link_ok, gnss_ok, estimator_ok, inp.on_time, reason,
+            fc_mode_ok=fc_mode_ok, armed=armed, start_blocker=blocker,
+        )  # fmt: skip
 
     def _fc_mode_problem(self, now_s: float, fc_mode: int | None, out: _Outbox) -> str | None:
         """None when the FC is in MANUAL (our overrides drive it), else why not, after asking
@@ -461,13 +508,12 @@ class OnboardCore:
             self._operator_has_control = False
             return None
         fc_failsafe = now_s - self._last_fc_failsafe_s <= FC_FAILSAFE_MEMORY_S
+        name = rover_mode_name(fc_mode)
         if self.supervisor.engaged and not fc_failsafe:
             # It left MANUAL while we were in control, with no failsafe of its own: someone chose.
             self._operator_has_control = True
-            out.log.append(
-                LogLine(SEVERITY_WARNING, f"flight controller left MANUAL (mode {fc_mode})")
-            )
-            out.statustexts.append((SEVERITY_WARNING, "USV FC left MANUAL: operator has control"))
+            # Said by the transition to fc-mode (`fc-mode: HOLD, operator has control`).
+            out.log.append(LogLine(SEVERITY_WARNING, f"flight controller left MANUAL for {name}"))
         if (
             fc_mode == ROVER_MODE_HOLD
             and self.setup.resume_manual_from_hold
@@ -477,7 +523,7 @@ class OnboardCore:
             out.say(SEVERITY_NOTICE, "FC in HOLD: requesting MANUAL")
             out.mode_request = ROVER_MODE_MANUAL
         owner = "operator has control" if self._operator_has_control else "waiting for MANUAL"
-        return f"flight controller in mode {fc_mode}, not MANUAL ({owner})"
+        return f"{name}, {owner}"
 
     def _update_fence(
         self, now_s: float, nav: NavState, u_mission_mps: float, out: _Outbox
@@ -583,10 +629,14 @@ class OnboardCore:
             # The speed reference this boat holds (u_c in formation): the rig scores against it.
             out.named_values.append(("u_c", control.u_mission_mps))
         if self.schedule.due("status", now_s, 1.0 / self.setup.status_rate_hz):
-            out.named_values.append(("state", float(list(Mode).index(self.supervisor.mode))))
+            out.named_values.append(("state", float(MODE_CODE[self.supervisor.mode])))
             if control is not None:
                 out.named_values.append(("xte", control.y_e_m))
                 out.named_values.append(("u_ref", control.u_ref_mps))
+            if self.formation is not None:
+                out.named_values.append(("form_err", self.formation.formation.e_m))
+            if self.fence_state is not None:
+                out.named_values.append(("fence_m", self.fence_state.margin_m))
             if self.coordinator is not None:
                 # Fleet health for any ground station (and the rig's metrics).
                 co = self.coordinator

@@ -27,6 +27,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from onboard.core.thrusters import ThrusterKind
 from onboard.io.fc_messages import (
     DECODED_TYPES,
     Attitude,
@@ -128,8 +129,14 @@ class FcSession:
     :meth:`take_outbox` empties, in order, for the caller to write. Never raises on input bytes.
     """
 
-    def __init__(self, cfg: LinkConfig, counters: dict[str, int] | None = None) -> None:
+    def __init__(
+        self,
+        cfg: LinkConfig,
+        counters: dict[str, int] | None = None,
+        thruster_kind: ThrusterKind = "skid",
+    ) -> None:
         self.cfg = cfg
+        self.thruster_kind = thruster_kind  # decides the FC's steering reversal (sticks)
         # Shared with the transport by the link, so that one dict tells the whole story.
         self.counters: dict[str, int] = counters if counters is not None else {}
         # Called with every valid frame received, before any filter: the link's tlog records
@@ -330,7 +337,7 @@ class FcSession:
     def send_command(self, throttle: float, steering: float) -> StickCommand:
         """Mixer-level throttle and steering in [-1, 1] (as from
         ``onboard.core.thrusters.forces_to_normalised``) as RC override or MANUAL_CONTROL."""
-        cmd = encode_sticks(self.cfg, throttle, steering)
+        cmd = encode_sticks(self.cfg, throttle, steering, self.thruster_kind)
         if self.cfg.command == "rc_override":
             self._send_override(cmd.steering_pwm_us, cmd.throttle_pwm_us)
         else:

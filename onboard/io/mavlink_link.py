@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 
 from onboard.core.telemetry import ROVER_MODE_HOLD, ROVER_MODE_MANUAL
+from onboard.core.thrusters import ThrusterKind
 from onboard.io.fc_messages import (
     DECODED_TYPES,
     Attitude,
@@ -89,11 +90,16 @@ class FlightControllerLink:
     Every ``send_*`` between :meth:`open` and :meth:`close` goes out at once (no queueing
     across calls); outside them it is counted ``tx_not_open`` and nothing is encoded."""
 
-    def __init__(self, cfg: LinkConfig, wall_clock_s: Callable[[], float] = time.time) -> None:
+    def __init__(
+        self,
+        cfg: LinkConfig,
+        wall_clock_s: Callable[[], float] = time.time,
+        thruster_kind: ThrusterKind = "skid",
+    ) -> None:
         # wall_clock_s stamps tlog records only (fleet time: GNSS-disciplined UTC at sea).
         self.cfg = cfg
         self.counters: dict[str, int] = {}
-        self.session = FcSession(cfg, self.counters)
+        self.session = FcSession(cfg, self.counters, thruster_kind)
         self.transport = FcTransport(cfg, self._count, wall_clock_s)
         self.session.rx_frame_tap = self.transport.log_frame
 

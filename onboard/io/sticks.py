@@ -6,9 +6,14 @@ RC_Channel.cpp and Rover/*.cpp):
 * MANUAL_CONTROL for Rover: steering = **y**, throttle = **z** (not x/r), each turned into an
   RC override ``radio_min + (radio_max - radio_min) * (v + 1000) / 2000`` (integer, truncating).
 * With ``PILOT_STEER_TYPE=0`` (default) Rover negates steering while the integer throttle
-  control_in is negative. :func:`encode_sticks` compensates on exactly that integer reading,
-  so the yaw moment keeps the sign the controller asked for. Set
+  control_in is negative (``Mode::get_pilot_input``). Set
   ``fc_reverses_steering_when_reversing=False`` when the vehicle has ``PILOT_STEER_TYPE=3``.
+* ``AP_MotorsUGV::output_regular`` negates the steering output again while reversing on a
+  vehicle that is not skid-steered (``separate`` thrusters: motor and rudder). With both
+  negations a rudder boat's steering keeps its sign (checked on Rover 4.7's SITL motorboat:
+  RC1 1700 gave SERVO1 1680 with RC3 at 1700 and at 1300); a skid boat's is negated once.
+  :func:`encode_sticks` compensates for the net effect, decided on the same integer throttle
+  reading as the FC's, so the yaw moment keeps the sign the controller asked for.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from onboard.core.thrusters import PwmChannel, normalised_to_pwm
+from onboard.core.thrusters import PwmChannel, ThrusterKind, normalised_to_pwm
 from onboard.io.link_config import LinkConfig
 
 INT16_MAX = 32767  # a MANUAL_CONTROL axis at INT16_MAX is "not sent" (releases that axis)
@@ -59,10 +64,18 @@ class StickCommand:
 
     steering_pwm_us: int
     throttle_pwm_us: int
-    steering_flipped: bool  # pre-compensated for PILOT_STEER_TYPE = 0
+    steering_flipped: bool  # pre-compensated for the FC's net reversal
 
 
-def encode_sticks(cfg: LinkConfig, throttle: float, steering: float) -> StickCommand:
+def fc_negates_steering_in_reverse(cfg: LinkConfig, thruster_kind: ThrusterKind) -> bool:
+    """Whether the FC's net effect on steering while reversing is a negation: the pilot-input
+    negation (PILOT_STEER_TYPE 0) and the regular-frame output negation (not skid) cancel."""
+    return cfg.fc_reverses_steering_when_reversing != (thruster_kind == "separate")
+
+
+def encode_sticks(
+    cfg: LinkConfig, throttle: float, steering: float, thruster_kind: ThrusterKind = "skid"
+) -> StickCommand:
     """PWM for the mixer-level (throttle, steering) in [-1, 1]; non-finite counts as 0."""
     throttle = throttle if math.isfinite(throttle) else 0.0
     steering = steering if math.isfinite(steering) else 0.0
@@ -72,7 +85,7 @@ def encode_sticks(cfg: LinkConfig, throttle: float, steering: float) -> StickCom
         axis = pwm_to_manual_control_axis(cfg.throttle_channel, thr_pwm)
         thr_pwm = manual_control_axis_to_pwm(cfg.throttle_channel, axis)
     flipped = (
-        cfg.fc_reverses_steering_when_reversing
+        fc_negates_steering_in_reverse(cfg, thruster_kind)
         and fc_control_in(cfg.throttle_channel, thr_pwm, 100) < 0
     )
     steer_pwm = normalised_to_pwm(cfg.steering_channel, -steering if flipped else steering)
