@@ -23,7 +23,7 @@ from onboard.core.fence import AllowedArea, FenceConfig, FenceError, path_leaves
 from onboard.core.formation import FormationSpec, Slot, check_offsets_feasible
 from onboard.core.geo import GeoDatum, LocalFrame
 from onboard.core.path import Path as Track
-from onboard.core.path import PathSpec, build_path, slot_path
+from onboard.core.path import PathSpec, build_path, repeated_waypoint, slot_path
 from onboard.core.schema import ConfigError, build, integer, num
 from onboard.core.separation import SeparationConfig, slots_too_close
 from onboard.core.supervisor import FailsafeConfig
@@ -49,6 +49,11 @@ class PathConfig:
         for lat, lon in self.geodetic_waypoints:
             if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
                 raise ValueError(f"geodetic_waypoints: ({lat}, {lon}) is not a latitude/longitude")
+        # Said here, in the coordinates as written: the path's own check sees local metres.
+        key = "waypoints" if self.waypoints else "geodetic_waypoints"
+        repeated = repeated_waypoint(self.waypoints or self.geodetic_waypoints)
+        if repeated is not None:
+            raise ValueError(f"{key}: {repeated}")
 
     def spec(self, frame: LocalFrame) -> PathSpec:
         points = self.waypoints or tuple(frame.to_ned(a, b) for a, b in self.geodetic_waypoints)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -363,9 +364,20 @@ class PathSpec:
             raise ValueError(f"waypoints: a line takes exactly two waypoints (got {n})")
         if self.kind == "spline" and n < 3:
             raise ValueError(f"waypoints: a spline takes at least three waypoints (got {n})")
-        for a, b in zip(self.waypoints, self.waypoints[1:], strict=False):
-            if a == b:
-                raise ValueError(f"waypoints: consecutive waypoints must differ (repeated {a})")
+        repeated = repeated_waypoint(self.waypoints)
+        if repeated is not None:
+            raise ValueError(f"waypoints: {repeated}")
+
+
+def repeated_waypoint(points: Sequence[tuple[float, float]]) -> str | None:
+    """None when consecutive points differ, else which point repeats the one before it, by
+    index (from 0, as a key path counts) and as written: `[3] [35.70724, 120.15032] repeats
+    [2]: consecutive waypoints must differ`."""
+    for i in range(1, len(points)):
+        if points[i] == points[i - 1]:
+            a, b = points[i]
+            return f"[{i}] [{a!r}, {b!r}] repeats [{i - 1}]: consecutive waypoints must differ"
+    return None
 
 
 def build_path(spec: PathSpec) -> StraightPath | SplinePath:
