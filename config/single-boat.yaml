@@ -38,9 +38,12 @@ autopilot:
     reference_model: {enabled: true}    # turn-rate limits from the torque budget (docs/method.md §5.4)
     thrust_lag: {enabled: true, tau_c_s: 0.175}   # docs/method.md §5.6
 
+# Why these values: docs/onboard.md, "States and failsafes". Total silence of the link is the
+# fast detector; the estimator bridges a few lost fixes, and neutral thrust at speed on this
+# directionally unstable hull is not free (it turns hard), so a fix may be missing for 3 s.
 failsafe:
   link_timeout_s: 1.0                   # no telemetry this long: neutral thrust
-  gnss_timeout_s: 1.0                   # no usable fix this long: neutral thrust
+  gnss_timeout_s: 3.0                   # no usable fix this long: neutral thrust
 
 loop: {rate_hz: 20}
 clock: {source: monotonic}
