@@ -232,9 +232,13 @@ fi
 run_systemctl daemon-reload
 
 say "checking the ship files (usv-onboard --check)"
+# --check also tries the records directory the ship files name; under --root that is the
+# target's path, not this machine's, so it is left alone.
+CHECK=(--check)
+[ -z "$ROOT" ] || CHECK+=(--no-records-probe)
 shopt -s nullglob
 for ship in "$ETC"/*.yaml; do
-    if out="$("$VENV/bin/usv-onboard" --config "$ship" --check 2>&1)"; then
+    if out="$("$VENV/bin/usv-onboard" --config "$ship" "${CHECK[@]}" 2>&1)"; then
         note "$(basename "$ship"): $(printf '%s\n' "$out" | tail -n 1 | tr -s ' ')"
     else
         note "$(basename "$ship"): FAILED: $(printf '%s\n' "$out" | tail -n 1 | tr -s ' ')"

@@ -75,14 +75,15 @@ def test_install_twice_then_uninstall(tmp_path: Path) -> None:
     assert (root / "var/lib/usv/records").is_dir()
     assert "ship1.yaml: checks OK" in first
 
-    # The installed command validates the installed ship file; --check does no I/O, so the
-    # records directory it names (/var/lib/usv/records on the target) need not exist.
+    # The installed command validates the installed ship file; with --no-records-probe it
+    # leaves the records directory it names (/var/lib/usv/records on the target) alone.
     check = subprocess.run(
-        [str(venv / "bin/usv-onboard"), "--config", str(etc / "ship1.yaml"), "--check"],
+        [str(venv / "bin/usv-onboard"), "--config", str(etc / "ship1.yaml"), "--check",
+         "--no-records-probe"],
         capture_output=True, text=True, cwd=tmp_path,
     )  # fmt: skip
     assert check.returncode == 0, check.stderr
-    assert "records     /var/lib/usv/records" in check.stdout
+    assert "records     /var/lib/usv/records (not tried" in check.stdout
     assert check.stdout.rstrip().endswith("checks      OK")
 
     # The operator edits the ship file; a second run (an update) keeps it.

@@ -81,6 +81,21 @@ def test_bad_ship_file(tmp_path: Path, mutate: Any, key: str, reason: str) -> No
     assert reason in err.reason, str(err)
 
 
+def test_a_run_whose_records_directory_cannot_be_created_says_so_in_one_line_exit_2(
+    tmp_path: Path,
+) -> None:
+    """Exit 2 is a configuration error, which the unit does not restart on."""
+    (tmp_path / "file").write_text("")
+    rec = tmp_path / "file" / "records"
+    path = _ship(tmp_path, lambda d: d.update(records={"dir": str(rec)}))
+    proc = _onboard("--config", str(path))
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.splitlines() == [
+        f"usv-onboard: config error: {path}: records.dir: cannot create {rec}: "
+        f"{tmp_path / 'file'} is not a directory"
+    ]
+
+
 def test_cli_config_error_is_one_line_and_exit_2(tmp_path: Path) -> None:
     path = _ship(tmp_path, lambda d: d["link"].__setitem__("baud", 12345))
     proc = _onboard("--config", str(path))

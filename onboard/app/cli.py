@@ -1,4 +1,5 @@
-"""`usv-onboard --config ship1.yaml [--check]`: the autopilot service on a companion computer."""
+"""`usv-onboard --config ship1.yaml [--check [--full]]`: the autopilot service on a companion
+computer."""
 
 from __future__ import annotations
 
@@ -15,20 +16,27 @@ from onboard.core.path import build_path
 from onboard.core.schema import ConfigError, to_plain
 from onboard.core.vessel import VesselModel
 from onboard.io.clock import Clock, MonotonicClock, SharedClock
+from onboard.io.records import RecordsDirError, records_dir_problem
 
 
-def check_report(ship: ResolvedShip) -> list[str]:
-    """The resolved configuration and the start-up checks, without touching any hardware."""
+def check_report(
+    ship: ResolvedShip, full: bool = False, records_note: str = "not tried"
+) -> list[str]:
+    """The start-up checks' summary, without touching any hardware; with `full`, the whole
+    resolved configuration too. `records_note` says what became of the records directory's
+    probe (:func:`onboard.io.records.records_dir_problem`, which the caller runs)."""
     cfg = ship.config
     vessel = VesselModel(ship.vessel)
     path = build_path(ship.path)
     u_d = ship.mission.speed_mps
-    lim = ship.autopilot.control.limits
+    control = ship.autopilot.control
+    lim = control.limits
+    fs = cfg.failsafe
     lines = [
         f"config      {ship.source}",
         f"boat        {cfg.boat_id}",
-        f"vessel      {ship.vessel.name}: eps {vessel.eps_m:+.4f} m, g_r {vessel.g_r:.5f}, "
-        f"thrust lag {ship.vessel.thrust_lag_s:.3f} s",
+        f"vessel      {ship.vessel.name}: eps {vessel.eps_m:+.4f} m, g_r {vessel.g_r:.5f}",
+        "thrust lag  " + _thrust_lags(ship),
         f"datum       {ship.datum.lat0_deg:.7f} N {ship.datum.lon0_deg:.7f} E",
         f"path        {len(ship.path.waypoints)} waypoints, {path.arc_length(path.w_end):.1f} m, "
         f"min radius {path.min_radius_m:.1f} m",
@@ -39,22 +47,51 @@ def check_report(ship: ResolvedShip) -> list[str]:
         f"|T_r| <= {lim.max_yaw_moment_nm or math.inf:.1f} N m",
         f"link        {cfg.link.device} @ {cfg.link.baud} baud, sysid {cfg.link.source_system}, "
         f"{cfg.link.command} at {cfg.link.command_rate_hz:.0f} Hz",
+        f"failsafe    no telemetry {fs.link_timeout_s:g} s, no FC heartbeat "
+        f"{cfg.link.heartbeat_timeout_s:g} s, no fix {fs.gnss_timeout_s:g} s, "
+        f"recovery {fs.recovery_s:g} s",
         f"loop        {cfg.loop.rate_hz:.0f} Hz, clock {cfg.clock.source}",
-        f"records     {ship.records_dir}",
+        f"records     {ship.records_dir} ({records_note})",
+        "fence       " + _fence_line(ship),
     ]
-    budget_r = (
-        ship.autopilot.control.reference_model.eta * vessel.g_r * (lim.max_yaw_moment_nm or 0.0)
-    )
+    budget_r = control.reference_model.eta * vessel.g_r * (lim.max_yaw_moment_nm or 0.0)
     c = abs(vessel.steady_turn_coefficient(u_d))
     if c > 0 and budget_r > 0:
         lines.append(
             f"turning     at u_d the torque budget sustains {min(budget_r / c, 1.0):.3f} rad/s "
             f"(radius {u_d / min(budget_r / c, 1.0):.1f} m)"
         )
-    lines.append("resolved configuration:")
-    lines += ["  " + line for line in yaml.safe_dump(to_plain(cfg), sort_keys=False).splitlines()]
+    lines += [f"warning     {w}" for w in ship.warnings]
+    if full:
+        lines.append("resolved configuration:")
+        lines += [
+            "  " + line for line in yaml.safe_dump(to_plain(cfg), sort_keys=False).splitlines()
+        ]
     lines.append("checks      OK")
     return lines
+
+
+def _thrust_lags(ship: ResolvedShip) -> str:
+    """The three beliefs about the thrusters' lag, labelled: the vessel file's, the heading
+    law's extension (docs/method.md §5.6) and the estimator's (the extension's tau_c unless
+    the estimator names its own)."""
+    lag = ship.autopilot.control.thrust_lag
+    vessel_s = ship.vessel.thrust_lag_s
+    ext = f"controller extension {f'on, tau_c {lag.tau_c_s:.3f} s' if lag.enabled else 'off'}"
+    own = ship.config.estimator.thrust_lag_s
+    if own is not None:
+        est = f"estimator uses {own:.3f} s (estimator.thrust_lag_s)"
+    else:
+        est = f"estimator uses {lag.tau_c_s if lag.enabled else vessel_s:.3f} s"
+    return f"vessel file {vessel_s:.3f} s; {ext}; {est}"
+
+
+def _fence_line(ship: ResolvedShip) -> str:
+    fence, area = ship.fence, ship.fence_area
+    if area is None:
+        return "none"
+    zones = f"{len(area.inclusions)} inclusion, {len(area.exclusions)} exclusion zone(s)"
+    return f"{zones}, margin {fence.margin_m:g} m, on a breach {fence.action}"
 
 
 def _fleet_lines(ship: ResolvedShip) -> list[str]:
@@ -103,7 +140,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="usv-onboard", description=__doc__)
     parser.add_argument("--config", required=True, help="ship file (e.g. /etc/usv/ship1.yaml)")
     parser.add_argument(
-        "--check", action="store_true", help="validate and print the resolved configuration"
+        "--check",
+        action="store_true",
+        help="validate the ship file and what it names, try the records directory, print a "
+        "summary; opens no port",
+    )
+    parser.add_argument(
+        "--full", action="store_true", help="with --check: print the whole resolved configuration"
+    )
+    parser.add_argument(
+        "--no-records-probe",
+        action="store_true",
+        help="with --check: do not try records.dir (a file checked for another machine)",
     )
     parser.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING")
     args = parser.parse_args(argv)
@@ -117,8 +165,22 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"usv-onboard: config error: {exc}", file=sys.stderr)
         return 2
+    if (args.full or args.no_records_probe) and not args.check:
+        parser.error("--full and --no-records-probe go with --check")
     if args.check:
-        print("\n".join(check_report(ship)))
+        if args.no_records_probe:
+            note = "not tried: --no-records-probe"
+        else:
+            problem = records_dir_problem(ship.records_dir)
+            if problem is not None:
+                print(
+                    f"usv-onboard: config error: {ship.source}: records.dir: {problem} "
+                    "(checking a file for another machine: --no-records-probe)",
+                    file=sys.stderr,
+                )
+                return 2
+            note = "a run can create its directory here"
+        print("\n".join(check_report(ship, args.full, note)))
         return 0
 
     from onboard.app.loop import ignore_late_signals, install_signal_handlers, run
@@ -130,7 +192,12 @@ def main(argv: list[str] | None = None) -> int:
         if ship.config.clock.source == "rig"
         else MonotonicClock()
     )
-    code = run(ship, clock, stop)
+    try:
+        code = run(ship, clock, stop)
+    except RecordsDirError as exc:
+        # A configuration error like any other: exit 2, which systemd does not restart on.
+        print(f"usv-onboard: config error: {ship.source}: records.dir: {exc}", file=sys.stderr)
+        return 2
     ignore_late_signals()
     return code
 

@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import io
 import logging
 import os
+import pwd
 import re
 import shutil
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -42,24 +45,85 @@ def run_dir_name(boat_id: str, now_utc: datetime, pid: int) -> str:
     return f"{boat_id}-{now_utc.astimezone(UTC).strftime(_STAMP)}-{pid}"
 
 
+class RecordsDirError(Exception):
+    """The records directory, or a run directory in it, cannot be created: one line saying
+    which path and why."""
+
+
 def new_run_dir(
     root: Path, boat_id: str, now_utc: datetime | None = None, pid: int | None = None
 ) -> Path:
     """Create root/<boat>-<YYYYmmddTHHMMSSZ>-<pid>/ (a `.N` suffix if that exists already), and
-    make its entry durable so the run's records are findable after a power cut."""
+    make its entry durable so the run's records are findable after a power cut. Raises
+    RecordsDirError when that cannot be done."""
     name = run_dir_name(boat_id, now_utc or datetime.now(UTC), os.getpid() if pid is None else pid)
-    if not root.is_dir():
-        root.mkdir(parents=True, exist_ok=True)
-        fsync_dir(root.parent)
-    for n in range(1000):
-        path = root / (name if n == 0 else f"{name}.{n}")
-        try:
-            path.mkdir()
-        except FileExistsError:
-            continue
-        fsync_dir(root)
-        return path
-    raise FileExistsError(f"{root / name}: no free run directory name")
+    try:
+        if not root.is_dir():
+            root.mkdir(parents=True, exist_ok=True)
+            fsync_dir(root.parent)
+        for n in range(1000):
+            path = root / (name if n == 0 else f"{name}.{n}")
+            try:
+                path.mkdir()
+            except FileExistsError:
+                continue
+            fsync_dir(root)
+            return path
+    except OSError as exc:
+        raise RecordsDirError(_cannot_create(root, exc)) from exc
+    raise RecordsDirError(f"{root / name}: no free run directory name")
+
+
+def records_dir_problem(root: Path) -> str | None:
+    """None when a run could create its directory under `root`, else why not, in one line.
+
+    Tries it: creates what is missing of `root`, then a probe directory in it, and removes the
+    probe and every directory it created, so that the check leaves the file system as it found
+    it (a directory that existed stays, one that did not is not left behind).
+    """
+    missing: list[Path] = []
+    p = root
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    created: list[Path] = []
+    try:
+        for d in reversed(missing):
+            d.mkdir()
+            created.append(d)
+        probe = Path(tempfile.mkdtemp(prefix=".usv-probe-", dir=root))
+        probe.rmdir()
+    except OSError as exc:
+        return _cannot_create(root, exc)
+    finally:
+        for d in reversed(created):
+            with contextlib.suppress(OSError):
+                d.rmdir()
+    return None
+
+
+def _cannot_create(root: Path, exc: OSError) -> str:
+    """`cannot create <root>: <why>`, naming the path that is in the way."""
+    where = Path(exc.filename) if exc.filename else root
+    if isinstance(exc, NotADirectoryError) or exc.errno == errno.ENOTDIR:
+        blocker = next((a for a in (where, *where.parents) if a.exists()), where)
+        why = f"{blocker} is not a directory"
+    elif exc.errno == errno.EROFS:
+        why = f"{where.parent} is on a read-only file system"
+    elif isinstance(exc, PermissionError):
+        why = f"permission denied in {where.parent} for user {_user()}"
+    elif isinstance(exc, FileExistsError):
+        why = f"{where} exists and is not a directory"
+    else:
+        why = f"{exc.strerror or exc} ({where})"
+    return f"cannot create {root}: {why}"
+
+
+def _user() -> str:
+    try:
+        return pwd.getpwuid(os.geteuid()).pw_name
+    except KeyError:
+        return str(os.geteuid())
 
 
 def fsync_dir(path: Path) -> None:
