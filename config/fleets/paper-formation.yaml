@@ -9,7 +9,8 @@ path:
   waypoints: [[-707.1067811865476, 707.1067811865476], [3535.533905932738, -3535.533905932738]]
 mission: {speed_mps: 5.144444444444445}   # u_d = 10 kn, relative surge
 formation:
-  # Who listens to whom: `a-b` both ways, `a->b` b listens to a. The law needs a spanning tree.
+  # Who listens to whom: `a-b` both ways, `a->b` b listens to a. The law needs a spanning tree
+  # (some boat heard by all, directly or through others): a graph without one is refused.
   graph: [usv1-usv2, usv2-usv3, usv3-usv4, usv4-usv5]
   # Slots: distance and bearing from the reference point (the apex), bearing measured from the
   # formation's heading, positive to starboard (`bearing_positive: port` flips it); or
