@@ -500,6 +500,8 @@ SQUARE = [(46.999, 7.999), (47.006, 7.999), (47.006, 8.005), (46.999, 8.005)]
 
 
 def test_download_from_the_rover_emulator_after_a_ground_station_upload() -> None:
+    # The emulator's mission protocol (hil/fc_mission.py) is newer than this client.
+    pytest.importorskip("hil.fc_mission", reason="the emulator has no mission protocol yet")
     from hil.fc_emulator import EmulatorConfig, FlightControllerEmulator, SensorSnapshot
 
     emu = FlightControllerEmulator(EmulatorConfig(), boot_time_s=0.0)
