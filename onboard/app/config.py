@@ -458,4 +458,8 @@ def tick_setup(ship: ResolvedShip) -> TickSetup:
             else None
         ),
         record=cfg.records.csv,
+        return_path=slot_path(
+            build_path(dataclasses.replace(ship.path, waypoints=ship.path.waypoints[::-1])),
+            -ship.lateral_offset_m,  # the same side of the reference, travelled backwards
+        ),
     )

@@ -122,7 +122,7 @@ class Onboard:
         return TickInput(
             now_s, t_fleet_s, on_time, timed, self.link.fc_alive(now_s),
             hb.custom_mode if hb is not None else None, peers,
-            hb.armed if hb is not None else None,
+            hb.armed if hb is not None else None, self.link.take_operator_commands(),
         )  # fmt: skip
 
     def apply(self, result: TickResult) -> None:
@@ -138,8 +138,10 @@ class Onboard:
             self.link.send_set_mode(result.mode_request)
         for severity, text in result.statustexts:
             self.link.send_statustext(severity, text)
+        for ack in result.command_acks:
+            self.link.send_command_ack(ack)
         if result.heartbeat:
-            self.link.send_heartbeat()
+            self.link.send_heartbeat(*result.heartbeat_state)
         for name, value in result.named_values:
             self.link.send_named_float(name, value, result.time_boot_ms)
         if result.fleet_sample is not None and self.fleet is not None:

@@ -462,17 +462,34 @@ class FenceGuard:
             return FenceCommand(True, self._psi_last, 0.0)
         assert self._target is not None
         tx, ty = self._target
-        k = cfg.station_gain_per_s
-        vdx, vdy = k * (tx - f.x_m), k * (ty - f.y_m)
-        speed = math.hypot(vdx, vdy)
-        if speed > cfg.return_speed_mps:
-            vdx, vdy = vdx * cfg.return_speed_mps / speed, vdy * cfg.return_speed_mps / speed
-        # Through the water: the desired ground velocity minus the current.
-        vrx, vry = vdx - f.current_x_mps, vdy - f.current_y_mps
-        u = math.hypot(vrx, vry)
-        if u > 0.05:
-            self._psi_last = math.atan2(vry, vrx)
-        return FenceCommand(False, self._psi_last, u)
+        cmd = station_keeping(
+            tx - f.x_m, ty - f.y_m, f.current_x_mps, f.current_y_mps,
+            cfg.station_gain_per_s, cfg.return_speed_mps, self._psi_last,
+        )  # fmt: skip
+        self._psi_last = cmd.psi_d_rad
+        return cmd
+
+
+def station_keeping(
+    dx_m: float,
+    dy_m: float,
+    current_x_mps: float,
+    current_y_mps: float,
+    gain_per_s: float,
+    max_speed_mps: float,
+    psi_last_rad: float,
+) -> FenceCommand:
+    """Station keeping: towards a point (dx, dy away) at gain x distance over ground, capped,
+    steered through the water as the desired ground velocity minus the current. Below 5 cm/s
+    through the water the last heading is kept (the fence's return and an operator's pause)."""
+    vdx, vdy = gain_per_s * dx_m, gain_per_s * dy_m
+    speed = math.hypot(vdx, vdy)
+    if speed > max_speed_mps:
+        vdx, vdy = vdx * max_speed_mps / speed, vdy * max_speed_mps / speed
+    vrx, vry = vdx - current_x_mps, vdy - current_y_mps
+    u = math.hypot(vrx, vry)
+    psi = math.atan2(vry, vrx) if u > 0.05 else psi_last_rad
+    return FenceCommand(False, psi, u)
 
 
 def path_leaves_area(area: AllowedArea, points: Sequence[Point]) -> Point | None:

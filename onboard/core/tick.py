@@ -40,6 +40,13 @@ from onboard.core.fence import (
     fence_input,
 )
 from onboard.core.geo import LocalFrame
+from onboard.core.operator import (
+    MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    MAV_RESULT_DENIED,
+    CommandAck,
+    OperatorCommand,
+    OperatorState,
+)
 from onboard.core.path import Path
 from onboard.core.peer_codec import PeerSample, StatusFlags
 from onboard.core.peer_table import PeerInbox
@@ -95,6 +102,14 @@ WAITING_REPORT_INTERVAL_S = 5.0
 # A fence give-up is repeated this often, at the highest severity, until someone comes.
 GIVE_UP_ALARM_INTERVAL_S = 10.0
 HEARTBEAT_INTERVAL_S = 1.0
+# MAV_STATE (MAVLink common.xml) and our HEARTBEAT's custom_mode flags (docs/ground-station.md).
+MAV_STATE_STANDBY = 3
+MAV_STATE_ACTIVE = 4
+MAV_STATE_CRITICAL = 5
+MAV_STATE_POWEROFF = 7
+HEARTBEAT_PAUSED = 256
+HEARTBEAT_RETURNING = 512
+HEARTBEAT_AVOIDING = 1024
 # SERVO_OUTPUT_RAW this recent showing trim on SERVO1 and SERVO3 means the FC applies no thrust
 # (disarmed, HOLD, a failsafe): the estimator then predicts with none, whatever we command.
 SERVO_REPORT_FRESH_S = 1.5
@@ -137,6 +152,9 @@ class TickSetup:
     servo_trim_us: tuple[int, int] = (1500, 1500)  # SERVO1_TRIM, SERVO3_TRIM on the FC
     record: bool = True
     separation: SeparationConfig | None = None  # None: no collision avoidance (no fleet)
+    # The boat's own path reversed, for an operator's return (None: none to return along).
+    return_path: Path | None = None
+    path_source: str = "file"  # "fc": the path is the FC's mission (reloadable)
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,6 +171,8 @@ class TickInput:
     fc_mode: int | None = None  # custom_mode of the FC's newest heartbeat
     peers: PeerInbox | None = None  # fleet payloads received since the last tick
     fc_armed: bool | None = None  # the newest heartbeat's armed flag (None: not known)
+    # Commands a ground station addressed to this companion, in the order they arrived.
+    operator_commands: Sequence[OperatorCommand] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,6 +194,10 @@ class TickResult:
     fleet_sample: PeerSample | None
     record: tuple[object, ...] | None  # one row of RECORD_COLUMNS
     log: tuple[LogLine, ...]
+    command_acks: tuple[CommandAck, ...] = ()  # COMMAND_ACK for each operator command
+    mission_reload: bool = False  # download the FC's mission again
+    # Our HEARTBEAT's (custom_mode, MAV_STATE): docs/ground-station.md.
+    heartbeat_state: tuple[int, int] = (0, MAV_STATE_ACTIVE)
 
 
 def _nan_none(value: float | None) -> float:
@@ -230,6 +254,9 @@ class _Outbox:
     fleet_sample: PeerSample | None = None
     record: tuple[object, ...] | None = None
     log: list[LogLine] = field(default_factory=list)
+    command_acks: list[CommandAck] = field(default_factory=list)
+    mission_reload: bool = False
+    heartbeat_state: tuple[int, int] = (0, 4)
 
     def say(self, severity: int, text: str, status: bool = True) -> None:
         """A log line, and the same as STATUSTEXT for any ground station."""
@@ -241,7 +268,8 @@ class _Outbox:
         return TickResult(
             self.command, self.heartbeat, self.mode_request, tuple(self.statustexts),
             tuple(self.named_values), int(now_s * 1000.0) & 0xFFFFFFFF, self.fleet_sample,
-            self.record, tuple(self.log),
+            self.record, tuple(self.log), tuple(self.command_acks), self.mission_reload,
+            self.heartbeat_state,
         )  # fmt: skip
 
 
@@ -288,6 +316,7 @@ class OnboardCore:
         self._operator_has_control = False
         self._last_fc_failsafe_s = -math.inf  # the FC's own "... Failsafe" STATUSTEXT
         self._servo_neutral_s: float | None = None  # newest SERVO_OUTPUT_RAW at trim: when
+        self.operator = OperatorState(can_reload=setup.path_source == "fc")
         self.fc_outputs_neutral_ticks = 0  # ticks we commanded thrust the FC did not apply
 
     # ---- the tick ----------------------------------------------------------------------------
@@ -297,7 +326,10 @@ class OnboardCore:
         now_s, t_fleet_s = inp.now_s, inp.t_fleet_s
         self._ingest(inp, out)
         nav = self.estimator.nav()  # once per tick: everything below uses this state
+        self._operate(inp.operator_commands, nav, out)
         u_mission = self.setup.mission_speed_at(t_fleet_s)
+        if self.operator.speed_mps is not None:
+            u_mission = self.operator.speed_mps
         if self.fence is not None and nav is not None:
             self._update_fence(now_s, nav, u_mission, out)
         health = self._health(inp, out)
@@ -319,12 +351,23 @@ class OnboardCore:
         if self.coordinator is not None and inp.peers is not None:
             self.coordinator.table.ingest(inp.peers, t_fleet_s)
         if nav is not None and self.supervisor.engaged:
-            if self.coordinator is not None and self.coordinator.member is not None:
+            op = self.operator
+            if (
+                self.coordinator is not None
+                and self.coordinator.member is not None
+                and not op.returning
+            ):
                 # docs/method.md §6.2: the slot's speed reference from the live neighbours.
                 self.formation = self.coordinator.update(t_fleet_s, nav, u_mission)
                 u_mission = self.formation.formation.u_own_mps
                 self._announce_fleet(now_s, out)
             fence_cmd = self.fence_state.command if self.fence_state is not None else None
+            if fence_cmd is None and op.paused:
+                fc = self.setup.fence
+                fence_cmd = op.station_command(
+                    nav.x_m, nav.y_m, nav.current_x_mps, nav.current_y_mps,
+                    fc.station_gain_per_s, fc.return_speed_mps,
+                )  # fmt: skip
             sep_cmd = None
             if self.separation is not None:
                 self.separation_out = sep = self._separate(t_fleet_s, nav, u_mission, fence_cmd)
@@ -374,6 +417,44 @@ class OnboardCore:
             inp = TickInput(now_s, t_fleet_s)
             out.record = self._record_row(inp, self.estimator.nav(), None, 0.0, 0.0)
         return out.freeze(now_s)
+
+    # ---- operator --------------------------------------------------------------------------
+
+    def _operate(
+        self, commands: Sequence[OperatorCommand], nav: NavState | None, out: _Outbox
+    ) -> None:
+        """Each ground-station command judged, acknowledged and, where accepted, in force from
+        this tick (docs/ground-station.md)."""
+        for cmd in commands:
+            position = None
+            if nav is not None:
+                f = fence_input(
+                    nav, self.setup.vessel, self.setup.autopilot.control.limits,
+                    self.autopilot.path_tangent_rad(), 0.0,
+                )  # fmt: skip
+                course = math.atan2(nav.vg_y_mps, nav.vg_x_mps)
+                position = (nav.x_m, nav.y_m, course, f.stopping_distance_m)
+            if cmd.command == MAV_CMD_NAV_RETURN_TO_LAUNCH and self.setup.return_path is None:
+                verdict_result, text = MAV_RESULT_DENIED, "return: no path to return along"
+                verdict = None
+            else:
+                verdict = self.operator.judge(cmd, position)
+                verdict_result, text = verdict.result, verdict.text
+            out.command_acks.append(
+                CommandAck(cmd.command, verdict_result, cmd.src_system, cmd.src_component)
+            )
+            if text:
+                out.say(SEVERITY_NOTICE if verdict_result == 0 else SEVERITY_WARNING, text)
+            if verdict is None:
+                continue
+            if verdict.mission_reload:
+                out.mission_reload = True
+            if verdict.start_return and self.setup.return_path is not None:
+                self.autopilot.path = self.setup.return_path
+                if nav is not None:
+                    self.autopilot.reset(nav)
+            if verdict.rejoin_path and nav is not None and self.supervisor.engaged:
+                self.autopilot.reset(nav)
 
     # ---- inputs ------------------------------------------------------------------------------
 
@@ -589,8 +670,10 @@ class OnboardCore:
             flags |= StatusFlags.FAILSAFE  # starting, a failsafe, stopping: not in formation
         if self.formation is not None and self.formation.formation.fallback:
             flags |= StatusFlags.FALLBACK
-        if self.fence_state is not None and self.fence_state.command is not None:
-            flags |= StatusFlags.FENCE_HOLD
+        if (self.fence_state is not None and self.fence_state.command is not None) or (
+            self.operator.paused
+        ):
+            flags |= StatusFlags.FENCE_HOLD  # holding, not following the path
         return flags
 
     # ---- outputs -----------------------------------------------------------------------------
@@ -619,6 +702,7 @@ class OnboardCore:
     def _report(self, now_s: float, control: ControlOutput | None, out: _Outbox) -> None:
         if self.schedule.due("heartbeat", now_s, HEARTBEAT_INTERVAL_S):
             out.heartbeat = True
+            out.heartbeat_state = self.heartbeat_state()
         rate = self.setup.heading_report_rate_hz
         if (
             control is not None
@@ -692,6 +776,30 @@ class OnboardCore:
         )  # fmt: skip
 
     # ---- queries -----------------------------------------------------------------------------
+
+    def heartbeat_state(self) -> tuple[int, int]:
+        """(custom_mode, MAV_STATE) of our HEARTBEAT: the state's code (MODE_CODE) plus 256
+        while paused, 512 while returning, 1024 while avoiding; MAV_STATE ACTIVE when engaged,
+        STANDBY when waiting (starting, disarmed, FC mode, path complete), CRITICAL in a
+        failsafe, POWEROFF when stopping."""
+        mode = self.supervisor.mode
+        code = MODE_CODE[mode]
+        if self.operator.paused:
+            code |= HEARTBEAT_PAUSED
+        if self.operator.returning:
+            code |= HEARTBEAT_RETURNING
+        sep = self.separation_out
+        if sep is not None and sep.state == "avoiding":
+            code |= HEARTBEAT_AVOIDING
+        if self.supervisor.engaged:
+            status = MAV_STATE_ACTIVE
+        elif mode in (Mode.STARTING, Mode.DISARMED, Mode.FC_MODE, Mode.PATH_COMPLETE):
+            status = MAV_STATE_STANDBY
+        elif mode is Mode.STOPPING:
+            status = MAV_STATE_POWEROFF
+        else:
+            status = MAV_STATE_CRITICAL
+        return code, status
 
     def ready(self, fc_alive: bool, fleet_open: bool) -> bool:
         """What systemd's READY=1 waits for: the FC link, a GNSS fix, the fleet session."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from onboard.core.operator import OperatorCommand
 from onboard.core.telemetry import (
     Attitude,
     CommandAck,
@@ -77,6 +78,30 @@ def _cdeg_to_rad(cdeg: int) -> float | None:
     if cdeg == UINT16_MAX or not 0 <= cdeg < 36000:
         return None
     return math.radians(cdeg / 100.0)
+
+
+def decode_operator_command(msg: Any, t_rx_s: float) -> OperatorCommand | None:
+    """A COMMAND_LONG or COMMAND_INT as an operator command (a COMMAND_INT's x and y as
+    their integers), or None when malformed. Never raises."""
+    try:
+        mtype = msg.get_type()
+        if mtype == "COMMAND_LONG":
+            params = tuple(float(getattr(msg, f"param{k}")) for k in range(1, 8))
+        elif mtype == "COMMAND_INT":
+            params = (
+                *(float(getattr(msg, f"param{k}")) for k in range(1, 5)),
+                float(msg.x),
+                float(msg.y),
+                float(msg.z),
+            )
+        else:
+            return None
+        return OperatorCommand(
+            t_rx_s, msg.get_srcSystem(), msg.get_srcComponent(), int(msg.command),
+            params,  # type: ignore[arg-type]
+        )  # fmt: skip
+    except (AttributeError, TypeError, ValueError):
+        return None
 
 
 def decode(msg: Any, t_rx_s: float) -> Telemetry | None:

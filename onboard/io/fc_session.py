@@ -27,6 +27,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from onboard.core.operator import CommandAck as OperatorAck
+from onboard.core.operator import OperatorCommand
 from onboard.core.thrusters import ThrusterKind
 from onboard.io.fc_messages import (
     DECODED_TYPES,
@@ -36,6 +38,7 @@ from onboard.io.fc_messages import (
     Heartbeat,
     Telemetry,
     decode,
+    decode_operator_command,
 )
 from onboard.io.link_config import TELEMETRY_MESSAGE_IDS, LinkConfig
 from onboard.io.mavframes import FrameScanner, StatustextChunker
@@ -44,6 +47,8 @@ from onboard.io.sticks import INT16_MAX, StickCommand, encode_sticks, pwm_to_man
 __all__ = ["REBOOT_BACKSTEP_MS", "FcSession", "FcTimeMap", "fc_rebooted", "named_float_name"]
 
 UINT16_MAX = 65535
+# Operator commands held for the loop between polls; more in one tick is a flood, dropped.
+MAX_OPERATOR_COMMANDS = 16
 # time_boot_ms going back by more than this is a reboot; less is reordering on the link.
 REBOOT_BACKSTEP_MS = 1000
 
@@ -158,6 +163,7 @@ class FcSession:
         self._rate_inflight: tuple[str, float] | None = None
         self._last_time_boot_ms: int | None = None
         self._frames_received = 0
+        self._operator_commands: list[OperatorCommand] = []
 
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
@@ -191,6 +197,9 @@ class FcSession:
         if mtype.startswith("UNKNOWN"):
             self._count("drop_unknown")
             return
+        if mtype in ("COMMAND_LONG", "COMMAND_INT") and self._for_us(msg):
+            self._on_operator_command(msg, now_s)
+            return
         if msg.get_srcSystem() != self.cfg.target_system:
             self._count("drop_other_sysid")
             return
@@ -206,6 +215,28 @@ class FcSession:
         elif isinstance(tel, GlobalPosition | Attitude):
             self._check_reboot(tel.time_boot_ms, now_s)
         out.append(tel)
+
+    def _for_us(self, msg: Any) -> bool:
+        """Addressed to this companion: our system id, our component or all of them."""
+        return bool(
+            getattr(msg, "target_system", None) == self.cfg.source_system
+            and getattr(msg, "target_component", None) in (0, self.cfg.source_component)
+        )
+
+    def _on_operator_command(self, msg: Any, now_s: float) -> None:
+        cmd = decode_operator_command(msg, now_s)
+        if cmd is None:
+            self._count("drop_invalid_operator_command")
+        elif len(self._operator_commands) >= MAX_OPERATOR_COMMANDS:
+            self._count("drop_operator_command_flood")
+        else:
+            self._operator_commands.append(cmd)
+            self._count("rx_operator_command")
+
+    def take_operator_commands(self) -> list[OperatorCommand]:
+        """Commands a ground station addressed to us since the last call, in order."""
+        cmds, self._operator_commands = self._operator_commands, []
+        return cmds
 
     def _on_heartbeat(self, hb: Heartbeat, now_s: float) -> None:
         # Only the autopilot component's vehicle heartbeat counts: other components of the
@@ -320,8 +351,11 @@ class FcSession:
         self._rate_inflight = (name, now_s)
         self._count("rate_requests")
 
-    def send_heartbeat(self) -> None:
-        """Our HEARTBEAT, so the FC's GCS failsafe (FS_GCS_ENABLE) can stop the boat if we die.
+    def send_heartbeat(
+        self, custom_mode: int = 0, system_status: int = mavlink2.MAV_STATE_ACTIVE
+    ) -> None:
+        """Our HEARTBEAT, so the FC's GCS failsafe (FS_GCS_ENABLE) can stop the boat if we die;
+        custom_mode and system_status carry our state (docs/ground-station.md).
 
         Sent `command_copies` times: the FC's failsafe counts seconds without one, and on a
         lossy link a single copy lost five times running put a live boat in HOLD."""
@@ -329,10 +363,16 @@ class FcSession:
             self._mav.heartbeat_send(
                 mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
                 mavlink2.MAV_AUTOPILOT_INVALID,
-                0,
-                0,
-                mavlink2.MAV_STATE_ACTIVE,
+                mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                custom_mode,
+                system_status,
             )
+
+    def send_command_ack(self, ack: OperatorAck) -> None:
+        """COMMAND_ACK for an operator command, to the system and component that sent it."""
+        self._mav.command_ack_send(
+            ack.command, ack.result, 0, 0, ack.target_system, ack.target_component
+        )
 
     def send_command(self, throttle: float, steering: float) -> StickCommand:
         """Mixer-level throttle and steering in [-1, 1] (as from

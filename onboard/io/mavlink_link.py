@@ -21,6 +21,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from onboard.core.operator import CommandAck as OperatorAck
+from onboard.core.operator import OperatorCommand
 from onboard.core.telemetry import ROVER_MODE_HOLD, ROVER_MODE_MANUAL
 from onboard.core.thrusters import ThrusterKind
 from onboard.io.fc_messages import (
@@ -223,11 +225,19 @@ class FlightControllerLink:
         else:
             self.session.take_outbox()
 
-    def send_heartbeat(self) -> None:
+    def send_heartbeat(self, custom_mode: int = 0, system_status: int = 4) -> None:
         """Our HEARTBEAT, ``command_copies`` times (:meth:`FcSession.send_heartbeat`)."""
         if self._sending():
-            self.session.send_heartbeat()
+            self.session.send_heartbeat(custom_mode, system_status)
             self._send_outbox()
+
+    def send_command_ack(self, ack: OperatorAck) -> None:
+        if self._sending():
+            self.session.send_command_ack(ack)
+            self._send_outbox()
+
+    def take_operator_commands(self) -> list[OperatorCommand]:
+        return self.session.take_operator_commands()
 
     def send_command(self, throttle: float, steering: float) -> StickCommand | None:
         """Mixer-level throttle and steering in [-1, 1] (as from
