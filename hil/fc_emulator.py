@@ -40,10 +40,14 @@ Sources (ArduPilot master unless noted):
 * Arming (``AP_Arming``, ``MAV_CMD_COMPONENT_ARM_DISARM``): Rover boots disarmed and outputs
   trim while disarmed; with ``ARMING_CHECK`` on, arming is refused while RC1 or RC3 (override
   or not) is off neutral ("Arm: Roll (RC1) is not neutral", MAV_RESULT_FAILED).
+* Missions and fences (``MissionItemProtocol*``, ``AP_Mission``, ``AC_PolyFence_loader``):
+  :mod:`hil.fc_mission`, whose storage is the EEPROM and survives :meth:`reboot`;
+  MISSION_CURRENT streams like the other messages.
 
 Not modelled: an RC receiver (without an override the sticks sit at trim), MOT_SLEWRATE and
 other actuator lag (the plant's actuator model owns those), modes other than MANUAL and HOLD,
-the arming checks other than the sticks', parameters, missions, signing.
+the arming checks other than the sticks', parameters, rally points, mission execution (no
+AUTO mode), signing.
 
 Sensor values are put on the wire as a real flight controller would: float fields carry NaN
 and infinities unchanged; integer fields are converted like a Cortex-M ``VCVT`` (NaN -> 0,
@@ -60,6 +64,7 @@ from typing import Any, Literal
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from hil.fc_mission import MISSION_MESSAGE_TYPES, MissionItem, MissionStore
 from onboard.io.mavframes import FrameScanner, StatustextChunker
 
 UINT16_MAX = 65535
@@ -79,6 +84,7 @@ STREAM_IDS: Mapping[str, int] = MappingProxyType(
         "ATTITUDE": mavlink2.MAVLINK_MSG_ID_ATTITUDE,
         "GLOBAL_POSITION_INT": mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
         "SERVO_OUTPUT_RAW": mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+        "MISSION_CURRENT": mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT,
     }
 )
 _ID_TO_STREAM = {msg_id: name for name, msg_id in STREAM_IDS.items()}
@@ -292,7 +298,9 @@ def _pwm_from_angle(scaled: float, servo: ServoParams, high_out: float) -> int:
 
 _MAX_INBOX = 1000
 # Counted where an exception is caught so that the emulator keeps running (see internal_errors).
-_INTERNAL_ERROR_COUNTERS = frozenset({"rx_handler_error", "rx_internal_error"})
+_INTERNAL_ERROR_COUNTERS = frozenset(
+    {"rx_handler_error", "rx_internal_error", "mission_internal_error"}
+)
 _ENCODE_ERROR_PREFIX = "tx_encode_error_"
 
 
@@ -306,6 +314,8 @@ class FlightControllerEmulator:
         self.inbox: list[Any] = []
         self.counters: dict[str, int] = {}
         self.muted = False
+        # Mission and fence storage is the FC's EEPROM: outside _reset, kept by reboot().
+        self._missions = MissionStore(self._count)
         self._reset(boot_time_s)
 
     # ---- lifecycle -------------------------------------------------------------------------
@@ -337,9 +347,20 @@ class FlightControllerEmulator:
     def reboot(self, now_s: float) -> None:
         """Power-cycle: streams back to defaults, overrides and failsafe state gone."""
         self._reset(now_s)
+        self._missions.reboot()
         self._count("reboots")
 
     # ---- public state ----------------------------------------------------------------------
+
+    @property
+    def mission_items(self) -> tuple[MissionItem, ...]:
+        """The stored mission as a download returns it (item 0 is home)."""
+        return self._missions.mission_items
+
+    @property
+    def fence_items(self) -> tuple[MissionItem, ...]:
+        """The stored fence as a download returns it."""
+        return self._missions.fence_items
 
     @property
     def mode(self) -> int:
@@ -404,6 +425,9 @@ class FlightControllerEmulator:
                 self.inbox.append(msg)
             else:
                 self._count("inbox_full")
+        elif mtype in MISSION_MESSAGE_TYPES:
+            for reply in self._missions.handle(msg, now_s):
+                self._send(reply.msg)
         elif mtype == "SET_MODE":
             result = self._set_mode(msg.base_mode, msg.custom_mode)
             self._send(
@@ -680,6 +704,10 @@ class FlightControllerEmulator:
     def tick(self, now_s: float, sensors: SensorSnapshot) -> bytes:
         """Bytes due at ``now_s``: queued replies plus telemetry at the stream rates."""
         self._update(now_s)
+        if sensors.fix_type >= 3:
+            self._missions.observe_fix(sensors.lat_deg, sensors.lon_deg, sensors.alt_m)
+        for reply in self._missions.update(now_s):
+            self._send(reply.msg)
         now_us = _us(now_s)
         for name in STREAM_IDS:
             interval_us = self._interval_us[name]
@@ -703,6 +731,8 @@ class FlightControllerEmulator:
     def _encode(self, name: str, now_s: float, s: SensorSnapshot) -> Any:
         mav = self._mav
         boot_ms = self._boot_ms(now_s)
+        if name == "MISSION_CURRENT":
+            return self._missions.mission_current()
         if name == "HEARTBEAT":
             base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             if self._mode == MODE_MANUAL:

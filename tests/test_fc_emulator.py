@@ -389,6 +389,7 @@ def test_telemetry_content_and_units() -> None:
         "ATTITUDE",
         "GLOBAL_POSITION_INT",
         "SERVO_OUTPUT_RAW",
+        "MISSION_CURRENT",
     }
     hb = msgs["HEARTBEAT"]
     assert (hb.type, hb.autopilot, hb.custom_mode) == (
