@@ -34,16 +34,19 @@ def main(argv: list[str] | None = None) -> int:
     rig = sub.add_parser(
         "rig", help="real processes: the emulator and one usv-onboard per boat, on the rig clock"
     )
-    rig.add_argument("scenario", help="scenario YAML file with a `hil` section")
+    rig.add_argument("scenario", help="scenario YAML file (without a `hil` section: defaults)")
     rig.add_argument("--out", required=True, help="output directory")
     rig.add_argument("--variant", help="run only this variant (default: all)")
     rig.add_argument("--speed", type=float, help="sim seconds per wall second (default: hil)")
+    rig.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     args = parser.parse_args(argv)
 
     if args.command == "rig":
         from hil.rig import rig_main
 
-        return rig_main(args.scenario, args.out, args.variant, speed=args.speed)
+        return rig_main(
+            args.scenario, args.out, args.variant, speed=args.speed, plots=not args.no_plots
+        )
     if args.command == "serve":
         return _serve(args)
 

@@ -22,6 +22,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,7 @@ from hil.shipfiles import (
     ship_file_for,
     write_resolved_scenario,
 )
+from onboard.app.config import with_thruster_limits
 from onboard.core.schema import ConfigError, to_plain
 from onboard.io.clock import SharedClock
 
@@ -49,6 +51,7 @@ from onboard.io.clock import SharedClock
 # hil.procs, hil.shipfiles and hil.scoring).
 __all__ = [
     "fleet_counters_of",
+    "hil_defaults_warning",
     "load_truth",
     "rig_main",
     "run_variant",
@@ -113,8 +116,9 @@ def run_variant(
     serve = Child(
         "serve",
         [sys.executable, "-m", "hil.cli", "serve", str(write_resolved_scenario(r, out_dir)),
-         "--out", str(out_dir), "--link-dir", str(link_dir), "--clock", str(clock_path),
-         "--speed", str(cfg.hil.speed_factor), "--wait-onboard-s", "60"],
+         "--variant", r.variant, "--out", str(out_dir), "--link-dir", str(link_dir),
+         "--clock", str(clock_path), "--speed", str(cfg.hil.speed_factor),
+         "--wait-onboard-s", "60"],
         out_dir / "serve.log",
     )  # fmt: skip
     onboards = {
@@ -134,6 +138,8 @@ def run_variant(
     with_rogue = cfg.hil.rogue_rate_hz > 0.0 and fleet
     rogue = Child("rogue", rogue_argv, out_dir / "rogue.log") if with_rogue else None
     wall0 = time.monotonic()
+    # The records' run directories are named by this clock (UTC, to the second).
+    started_utc = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     events: list[dict[str, Any]] = []
     try:
         serve.start()
@@ -199,6 +205,7 @@ def run_variant(
         "sim_time_s": cfg.duration_s,
         "wall_time_s": wall,
         "real_time_factor": cfg.duration_s / wall if wall > 0 else math.inf,
+        "started_utc": started_utc,
         "config": to_plain(cfg) | {"plant_params": to_plain(r.plant)},
         "boats": scores.boats,
         **({"formation": scores.formation} if scores.formation is not None else {}),
@@ -233,12 +240,38 @@ def fleet_counters_of(log_path: Path) -> dict[str, float]:
     return total
 
 
+def hil_defaults_warning(r: ResolvedScenario) -> str | None:
+    """One line saying which bench defaults a scenario without a `hil:` section runs on (None
+    when it has one): `usv-hil sim` ignores them, so the rig's figures differ from sim's."""
+    if "hil" in r.raw:
+        return None
+    cfg = r.config
+    hil = cfg.hil
+    limits = with_thruster_limits(cfg.autopilot, hil.thrusters).control.limits
+    lag = cfg.autopilot.control.thrust_lag
+    modelled = (
+        f"the controller's thrust_lag models {lag.tau_c_s:g} s"
+        if lag.enabled
+        else "the controller does not model it"
+    )
+    return (
+        f"usv-hil rig: warning: {r.source.name} has no hil: section, so the bench runs on its "
+        f"defaults: {hil.thrusters.kind} thrusters, T_u in "
+        f"[-{limits.max_reverse_surge_force_n:g}, {limits.max_surge_force_n:g}] N, "
+        f"|T_r| <= {limits.max_yaw_moment_nm:g} N m (the controller's limits too); "
+        f"thrust lag {hil.thrust_lag_s:g} s ({modelled}); default sensor noise, seed "
+        f"{hil.seed}; {hil.speed_factor:g}x. Expect worse figures than usv-hil sim "
+        f"(see docs/rig.md)"
+    )
+
+
 def rig_main(
     scenario: str,
     out: str,
     variant: str | None,
     speed: float | None = None,
     progress: Progress | None = print,
+    plots: bool = True,
 ) -> int:
     try:
         resolved = resolve(scenario, variant)
@@ -249,8 +282,11 @@ def rig_main(
     except ConfigError as exc:
         print(f"usv-hil: config error: {exc}", file=sys.stderr)
         return 2
+    warning = next((w for r in resolved if (w := hil_defaults_warning(r)) is not None), None)
+    if warning is not None:
+        print(warning, file=sys.stderr, flush=True)
     out_dir = Path(out)
-    runs = {}
+    runs: dict[str, Any] = {}
     for r in resolved:
         if progress:
             progress(
@@ -259,10 +295,30 @@ def rig_main(
             )
         runs[r.variant] = run_variant(r, out_dir / r.variant, progress)
         if progress:
-            for b, m in runs[r.variant]["boats"].items():
-                progress("  " + b + ": " + ", ".join(f"{k}={v}" for k, v in m.items()))
+            run = runs[r.variant]
+            codes = run["exit_codes"]
+            clean = "all 0" if not any(codes.values()) else json.dumps(codes)
+            progress(
+                f"  done: {run['sim_time_s']:.1f} s simulated in {run['wall_time_s']:.1f} s "
+                f"({run['real_time_factor']:.1f}x), exit codes {clean}"
+            )
     doc = {"scenario": resolved[0].config.name, "runs": runs}
     (out_dir / "metrics.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
+    if plots:
+        from hil.plots import MatplotlibMissingError
+
+        try:
+            from hil.rig_plots import rig_figures
+
+            files = rig_figures(resolved, out_dir, runs)
+            if progress:
+                progress(f"plots: {', '.join(str(p.relative_to(out_dir)) for p in files)}")
+        except MatplotlibMissingError as exc:  # metrics and CSVs are written all the same
+            if progress:
+                progress(f"plots skipped: {exc}")
     if progress:
+        from hil.sim import summary_table
+
+        progress(summary_table(runs))
         progress(f"wrote {out_dir / 'metrics.json'}")
     return 0

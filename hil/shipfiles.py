@@ -38,9 +38,11 @@ __all__ = [
 
 def write_resolved_scenario(r: ResolvedScenario, out_dir: Path) -> Path:
     """The variant as the rig resolved it (overrides included), as a scenario file of its own,
-    so `usv-hil serve` runs exactly that: file paths in it made absolute."""
+    so `usv-hil serve` runs exactly that: file paths in it made absolute. The file's one
+    variant, empty, carries the variant's name: `usv-hil serve --variant NAME` runs and
+    reports it under that name."""
     raw: dict[str, Any] = json.loads(json.dumps(r.raw))  # a deep copy of plain data
-    raw.pop("variants", None)
+    raw["variants"] = {r.variant: {}}
     base = r.source.parent
     raw["vessel"] = str((base / raw["vessel"]).resolve())
     plant = raw.get("plant") or {}

@@ -18,7 +18,7 @@ import pytest
 from pymavlink import mavutil
 
 from hil.metrics import compute_metrics
-from hil.rig import run_variant
+from hil.rig import rig_main, run_variant
 from hil.scenario import ResolvedScenario, resolve
 from hil.scoring import load_truth, trace_from_truth
 from hil.serve import with_speed
@@ -70,7 +70,12 @@ def _onboard_counters(out: Path) -> str:
 def noisy(
     tmp_path_factory: pytest.TempPathFactory,
 ) -> tuple[ResolvedScenario, Path, dict[str, Any]]:
-    return _rig(tmp_path_factory, "noisy")
+    """`usv-hil rig --variant noisy` as the command runs it: metrics, figures; the variant's
+    files under out/noisy."""
+    out = tmp_path_factory.mktemp("noisy")
+    assert rig_main(str(HIL_STRAIGHT), str(out), "noisy", speed=RIG_SPEED, progress=None) == 0
+    doc = json.loads((out / "metrics.json").read_text())["runs"]["noisy"]
+    return _variant("noisy"), out / "noisy", doc
 
 
 def test_ideal_link_adds_no_error(tmp_path_factory: pytest.TempPathFactory) -> None:
@@ -94,6 +99,18 @@ def test_noisy_meets_thresholds(noisy: tuple[ResolvedScenario, Path, dict[str, A
     assert m["speed_err_rms_mps"] <= 0.1
     assert m["peak_thrust_n"] <= 20.0 + 1e-9 and m["peak_torque_nm"] <= 20.0 + 1e-9
     assert doc["exit_codes"]["usv1"] == 0  # SIGTERM at the end: neutral, close, exit 0
+
+
+def test_rig_writes_its_figures_and_names_its_variant(
+    noisy: tuple[ResolvedScenario, Path, dict[str, Any]],
+) -> None:
+    _, out, _ = noisy
+    for name in ("track", "cross_track", "surge", "thrust", "heading", "torque"):
+        assert (out.parent / f"{name}.png").stat().st_size > 10_000, name
+    for name in ("estimate", "states", "link"):
+        assert (out / f"{name}.png").stat().st_size > 10_000, name
+    assert "usv-hil serve: hil-straight/noisy at 20x" in (out / "serve.log").read_text()
+    assert json.loads((out / "serve.json").read_text())["variant"] == "noisy"
 
 
 # The rest of the scenario file, with `-m full`: (settle [s], xte RMS [m], heading RMS [deg],
