@@ -147,6 +147,14 @@ def fake_rig(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(hil.rig, "run_variant", _fake_run_variant)
 
 
+@pytest.fixture
+def no_matplotlib(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The figures skipped, quickly (what the console says is tested without them)."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+
+
 @pytest.mark.slow
 def test_rig_writes_the_sim_figures_and_its_own(tmp_path: Path, fake_rig: None) -> None:
     pytest.importorskip("matplotlib")
@@ -168,20 +176,17 @@ def test_rig_no_plots_writes_none(tmp_path: Path, fake_rig: None) -> None:
 
 
 def test_rig_without_matplotlib_still_writes_metrics(
-    tmp_path: Path, fake_rig: None, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, fake_rig: None, no_matplotlib: None
 ) -> None:
-    import sys
-
-    monkeypatch.setitem(sys.modules, "matplotlib", None)
     lines: list[str] = []
     assert hil.rig.rig_main(str(HIL_STRAIGHT), str(tmp_path), "noisy", progress=lines.append) == 0
     assert (tmp_path / "metrics.json").is_file()
     assert any(line.startswith("plots skipped: ") and "plot" in line for line in lines)
 
 
-def test_rig_summary_is_sims_table(tmp_path: Path, fake_rig: None) -> None:
+def test_rig_summary_is_sims_table(tmp_path: Path, fake_rig: None, no_matplotlib: None) -> None:
     lines: list[str] = []
-    hil.rig.rig_main(str(HIL_STRAIGHT), str(tmp_path), "noisy", progress=lines.append, plots=False)
+    hil.rig.rig_main(str(HIL_STRAIGHT), str(tmp_path), "noisy", progress=lines.append)
     runs = json.loads((tmp_path / "metrics.json").read_text())["runs"]
     assert summary_table(runs) in lines
     # No raw floats: every figure is printed to four significant digits.
@@ -190,9 +195,9 @@ def test_rig_summary_is_sims_table(tmp_path: Path, fake_rig: None) -> None:
 
 
 def test_rig_warns_once_about_the_defaults_of_a_scenario_without_hil(
-    tmp_path: Path, fake_rig: None, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, fake_rig: None, no_matplotlib: None, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    hil.rig.rig_main(str(PAPER_STRAIGHT), str(tmp_path), "recommended", progress=None, plots=False)
+    hil.rig.rig_main(str(PAPER_STRAIGHT), str(tmp_path), "recommended", progress=None)
     warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
     assert len(warnings) == 1
     (line,) = warnings
@@ -203,9 +208,9 @@ def test_rig_warns_once_about_the_defaults_of_a_scenario_without_hil(
 
 
 def test_rig_does_not_warn_with_a_hil_section(
-    tmp_path: Path, fake_rig: None, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, fake_rig: None, no_matplotlib: None, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    hil.rig.rig_main(str(HIL_STRAIGHT), str(tmp_path), "noisy", progress=None, plots=False)
+    hil.rig.rig_main(str(HIL_STRAIGHT), str(tmp_path), "noisy", progress=None)
     assert "warning" not in capsys.readouterr().err
     assert hil.rig.hil_defaults_warning(resolve(HIL_STRAIGHT, "noisy")[0]) is None
 
