@@ -65,6 +65,7 @@ from typing import Any, Literal
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from hil.fc_mission import MISSION_MESSAGE_TYPES, MissionItem, MissionStore
+from onboard.io.link_config import UNUSED_ROVER_STREAM_IDS
 from onboard.io.mavframes import FrameScanner, StatustextChunker
 
 UINT16_MAX = 65535
@@ -88,6 +89,7 @@ STREAM_IDS: Mapping[str, int] = MappingProxyType(
     }
 )
 _ID_TO_STREAM = {msg_id: name for name, msg_id in STREAM_IDS.items()}
+_UNMODELLED_STREAMS = frozenset(UNUSED_ROVER_STREAM_IDS.values()) - set(_ID_TO_STREAM)
 
 _FLOAT32_MAX = 3.4028234663852886e38
 
@@ -547,7 +549,9 @@ class FlightControllerEmulator:
         interval_us = _c_int(p2, -(2**31), 2**31 - 1)
         name = _ID_TO_STREAM.get(msg_id)
         if name is None:
-            return denied
+            # Rover streams these by default on a port; the emulator does not model them, and
+            # accepts a rate for them as Rover does (nothing to send either way).
+            return int(mavlink2.MAV_RESULT_ACCEPTED) if msg_id in _UNMODELLED_STREAMS else denied
         if interval_us == 0:
             hz = self.cfg.default_rates_hz.get(name, 0.0)
             interval_ms = int(1000.0 / hz) if hz > 0.0 else 0

@@ -348,7 +348,7 @@ def test_forty_hz_is_accepted_and_faster_is_refused() -> None:
         (mavlink2.MAVLINK_MSG_ID_ATTITUDE, -5, 0.0, mavlink2.MAV_RESULT_DENIED, 1.0),
         (mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000, 1.0, mavlink2.MAV_RESULT_DENIED, 1.0),
         (mavlink2.MAVLINK_MSG_ID_ATTITUDE, math.nan, 0.0, mavlink2.MAV_RESULT_DENIED, 1.0),
-        (mavlink2.MAVLINK_MSG_ID_VFR_HUD, 100_000, 0.0, mavlink2.MAV_RESULT_DENIED, None),
+        (mavlink2.MAVLINK_MSG_ID_RANGEFINDER, 100_000, 0.0, mavlink2.MAV_RESULT_DENIED, None),
     ],
 )
 def test_message_interval_edge_cases(

@@ -26,7 +26,7 @@ from onboard.core import telemetry
 from onboard.io import link_config
 from onboard.io.fc_messages import Attitude, GlobalPosition, GpsRaw, Heartbeat, StatusText
 from onboard.io.fc_session import FcSession, FcTimeMap, fc_rebooted
-from onboard.io.link_config import LinkConfig
+from onboard.io.link_config import UNUSED_ROVER_STREAM_IDS, LinkConfig
 from onboard.io.mavframes import StatustextAssembler, split_frames
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -135,19 +135,37 @@ def test_all_rates_are_acknowledged_and_the_streams_run_at_them() -> None:
     pair = Pair()
     pair.until(lambda: pair.session.fc_alive(pair.t) and not pair.session.rates_pending, 2.0)
     assert pair.max_requests_per_step == 1
-    assert pair.session.rate_results == dict.fromkeys(
-        CFG.telemetry_rates_hz, mavlink2.MAV_RESULT_ACCEPTED
-    )
+    # The configured rates, then Rover's default streams we do not read turned off.
+    expected = [*CFG.telemetry_rates_hz, *UNUSED_ROVER_STREAM_IDS]
+    assert pair.session.rate_results == dict.fromkeys(expected, mavlink2.MAV_RESULT_ACCEPTED)
     for name, hz in CFG.telemetry_rates_hz.items():
         assert pair.emu.stream_interval_s(name) == pytest.approx(1.0 / hz)
+    assert pair.emu.stream_interval_s("MISSION_CURRENT") is None  # streamed by default: off
     before = len(pair.of(Attitude))
     pair.run(1.0)
     assert 39 <= len(pair.of(Attitude)) - before <= 41
-    assert pair.session.counters["rate_requests"] == len(CFG.telemetry_rates_hz)
+    assert pair.session.counters["rate_requests"] == len(expected)
+
+
+def test_unused_streams_stay_on_when_asked_and_mission_current_is_kept_for_the_sync() -> None:
+    pair = Pair(LinkConfig(device="x", stop_unused_streams=False))
+    pair.until(lambda: pair.session.fc_alive(pair.t) and not pair.session.rates_pending, 2.0)
+    assert set(pair.session.rate_results) == set(CFG.telemetry_rates_hz)
+    synced = Pair()
+    synced.session.plan_types = (mavlink2.MAV_MISSION_TYPE_MISSION,)
+    synced.until(
+        lambda: synced.session.fc_alive(synced.t) and not synced.session.rates_pending, 2.0
+    )
+    assert synced.emu.stream_interval_s("MISSION_CURRENT") == pytest.approx(1.0)
+    assert synced.emu.stream_interval_s("SYS_STATUS") == pytest.approx(1.0)
 
 
 def test_a_refused_rate_is_recorded_and_the_round_goes_on() -> None:
-    cfg = LinkConfig(device="x", telemetry_rates_hz={"ATTITUDE": 40.0, "GPS_RAW_INT": 5.0})
+    cfg = LinkConfig(
+        device="x",
+        telemetry_rates_hz={"ATTITUDE": 40.0, "GPS_RAW_INT": 5.0},
+        stop_unused_streams=False,
+    )
     # SCHED_LOOP_RATE 25 Hz: 40 Hz is faster than 80 % of it, so Rover refuses.
     pair = Pair(cfg, EmulatorConfig(armed_at_start=True, sched_loop_rate_hz=25))
     pair.until(lambda: pair.session.fc_alive(pair.t) and not pair.session.rates_pending, 2.0)
@@ -447,7 +465,10 @@ def test_config_messages_and_sticks_load_where_pymavlink_does_not() -> None:
 
 
 def test_the_plain_mavlink_numbers_are_the_dialects() -> None:
-    for name, msg_id in link_config.TELEMETRY_MESSAGE_IDS.items():
+    for name, msg_id in (
+        *link_config.TELEMETRY_MESSAGE_IDS.items(),
+        *link_config.UNUSED_ROVER_STREAM_IDS.items(),
+    ):
         assert msg_id == getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"), name
     assert link_config.MAV_COMP_ID_AUTOPILOT1 == mavlink2.MAV_COMP_ID_AUTOPILOT1
     assert link_config.MAV_COMP_ID_ONBOARD_COMPUTER == mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER

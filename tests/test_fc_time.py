@@ -25,7 +25,8 @@ PERIOD_S = 0.05
 
 
 class FakeLink:
-    """Only what the loop's gather step reads: the polled messages and the FC's liveness."""
+    """Only what the loop's gather step reads: the polled messages, the FC's liveness, and no
+    operator command or mission."""
 
     def __init__(self) -> None:
         self.inbox: list[Any] = []
@@ -38,6 +39,12 @@ class FakeLink:
 
     def fc_alive(self, now_s: float) -> bool:
         return True
+
+    def take_operator_commands(self) -> list[Any]:
+        return []
+
+    def take_plan_updates(self) -> list[Any]:
+        return []
 
 
 def _attitude(t_boot_s: float) -> Attitude:

@@ -31,6 +31,7 @@ from hil.fc_emulator import (
 )
 from hil.transport import PtyTransport, UdpTransport
 from onboard.core.thrusters import ThrusterConfig, forces_to_normalised, normalised_to_forces
+from onboard.io.link_config import UNUSED_ROVER_STREAM_IDS
 from onboard.io.mavlink_link import (
     Attitude,
     CommandAck,
@@ -157,7 +158,7 @@ def test_link_sees_heartbeats_and_requests_rates(rig_factory: Any) -> None:
     rig = rig_factory()
     rig.until(lambda: rig.link.fc_alive(rig.t) and not rig.link.rates_pending, 5.0)
     assert set(rig.link.rate_results.values()) == {mavlink2.MAV_RESULT_ACCEPTED}
-    assert len(rig.link.rate_results) == 5
+    assert len(rig.link.rate_results) == 5 + len(UNUSED_ROVER_STREAM_IDS)  # the rest off
     assert rig.emu.stream_interval_s("ATTITUDE") == pytest.approx(0.025)
     assert rig.emu.stream_interval_s("GLOBAL_POSITION_INT") == pytest.approx(0.1)
     assert rig.emu.stream_interval_s("GPS_RAW_INT") == pytest.approx(0.2)

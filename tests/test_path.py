@@ -19,6 +19,7 @@ from scipy.integrate import quad
 from scipy.interpolate import CubicSpline
 
 from onboard.core.path import (
+    LegsPath,
     OffsetPath,
     PathFrame,
     PathSpec,
@@ -451,3 +452,43 @@ def test_pathspec_kind_mismatch_and_spline_constructor_checks() -> None:
         SplinePath(PAPER_WAYPOINTS[:2])
     with pytest.raises(ValueError):
         SplinePath(((0.0, 0.0), (1.0, 1.0), (1.0, 1.0)))
+
+
+# ---- legs: straight legs joined by arcs --------------------------------------------------------
+
+
+def _dense(path: LegsPath, n: int = 20001) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ws = np.linspace(path.w_start, path.w_end, n)
+    frames = [path.frame(float(w)) for w in ws]
+    return ws, np.array([f.x_m for f in frames]), np.array([f.y_m for f in frames])
+
+
+def test_legs_path_is_continuous_through_waypoints_corners_and_its_nearest_is_global() -> None:
+    wps = [(0.0, -150.0), (0.0, 0.0), (40.0, 69.3), (40.0, 1000.0), (-200.0, 1000.0)]
+    path = LegsPath(wps, 10.0)
+    ws, xs, ys = _dense(path)
+    step = np.hypot(np.diff(xs), np.diff(ys))
+    assert step.max() == pytest.approx(ws[1] - ws[0], rel=1e-6)  # unit speed, no jumps
+    gammas = np.unwrap([path.frame(float(w)).gamma_p_rad for w in ws])
+    assert np.abs(np.diff(gammas)).max() < 0.01  # the heading never jumps
+    assert path.min_radius_m == 10.0
+    # The straight parts lie on the legs: the middle of each leg is on the segment.
+    for (ax, ay), (bx, by) in itertools.pairwise(wps):
+        w = path.nearest(0.5 * (ax + bx), 0.5 * (ay + by))
+        f = path.frame(w)
+        assert math.hypot(f.x_m - 0.5 * (ax + bx), f.y_m - 0.5 * (ay + by)) < 1e-6
+    rng = np.random.default_rng(3)
+    for x, y in rng.uniform((-260.0, -200.0), (90.0, 1060.0), size=(300, 2)):
+        w = path.nearest(float(x), float(y))
+        f = path.frame(w)
+        brute = float(np.min(np.hypot(xs - x, ys - y)))
+        assert math.hypot(x - f.x_m, y - f.y_m) <= brute + 1e-6
+
+
+def test_legs_corner_radius_shrinks_where_the_legs_are_short() -> None:
+    path = LegsPath([(0.0, 0.0), (0.0, 10.0), (10.0, 10.0)], 50.0)
+    # A right angle between two 10 m legs holds at most a 5 m radius (half of each leg).
+    assert path.min_radius_m == pytest.approx(5.0)
+    assert build_path(
+        PathSpec(((0.0, 0.0), (0.0, 10.0), (10.0, 10.0)), "legs", 50.0)
+    ).min_radius_m == pytest.approx(5.0)

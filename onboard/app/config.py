@@ -33,6 +33,10 @@ from onboard.core.vessel import VesselParams
 from onboard.io.link_config import LinkConfig
 from onboard.io.zenoh_config import ZenohConfig
 
+# Until the FC's mission arrives a boat with `path.source: fc` holds neutral (docs/ground-
+# station.md); the tick still needs a path to exist, never followed: this one.
+FC_PATH_PLACEHOLDER = PathSpec(((0.0, 0.0), (1.0, 0.0)))
+
 
 @dataclass(frozen=True)
 class PathConfig:
@@ -41,9 +45,17 @@ class PathConfig:
 
     waypoints: tuple[tuple[float, float], ...] = ()
     geodetic_waypoints: tuple[tuple[float, float], ...] = ()
-    kind: Literal["auto", "line", "spline"] = "auto"
+    # auto: a line for two waypoints, a spline for more (for a mission from the FC: legs).
+    kind: Literal["auto", "line", "spline", "legs"] = "auto"
+    turn_radius_m: float = num(default=10.0, gt=0.0, max=10_000.0, unit="m")  # legs' corners
+    # `fc`: the flight controller's mission is the path (docs/ground-station.md); no waypoints.
+    source: Literal["file", "fc"] = "file"
 
     def __post_init__(self) -> None:
+        if self.source == "fc":
+            if self.waypoints or self.geodetic_waypoints:
+                raise ValueError("source: fc takes the path from the FC; give no waypoints")
+            return
         if bool(self.waypoints) == bool(self.geodetic_waypoints):
             raise ValueError("waypoints: give exactly one of waypoints or geodetic_waypoints")
         for lat, lon in self.geodetic_waypoints:
@@ -56,8 +68,10 @@ class PathConfig:
             raise ValueError(f"{key}: {repeated}")
 
     def spec(self, frame: LocalFrame) -> PathSpec:
+        if self.source == "fc":
+            return FC_PATH_PLACEHOLDER
         points = self.waypoints or tuple(frame.to_ned(a, b) for a, b in self.geodetic_waypoints)
-        return PathSpec(points, self.kind)
+        return PathSpec(points, self.kind, self.turn_radius_m)
 
 
 @dataclass(frozen=True)
@@ -325,6 +339,11 @@ def load_ship(path: str | Path) -> ResolvedShip:
         path_source, datum, path_cfg, mission = _fleet_boat_mission(
             fleet_cfg, cfg, source, fleet_source
         )
+        if path_cfg.source == "fc" or (cfg.path is not None and cfg.path.source == "fc"):
+            raise ConfigError(
+                path_source, "path.source", "fc is for a boat on its own: a fleet's path is the "
+                "fleet file's",
+            )  # fmt: skip
     else:
         assert cfg.datum is not None and cfg.path is not None and cfg.mission is not None
         path_source, datum, path_cfg, mission = source, cfg.datum, cfg.path, cfg.mission
@@ -348,6 +367,11 @@ def load_ship(path: str | Path) -> ResolvedShip:
     fence, fence_source = cfg.fence, source
     if not fence.enabled and fleet_cfg is not None:
         fence, fence_source = fleet_cfg.fence, fleet_source
+    if fence.source == "fc" and fleet_cfg is not None:
+        raise ConfigError(
+            fence_source, "fence.source", "fc is for a boat on its own: a fleet's fence is the "
+            "fleet file's",
+        )  # fmt: skip
     area, warnings = _resolve_fence(fence, fence_source, frame, spec, fleet)
     return ResolvedShip(
         file, cfg, vessel, frame, spec, autopilot, records_dir, datum, mission, fleet,
@@ -359,8 +383,8 @@ def _resolve_fence(
     fence: FenceConfig, source: str, frame: LocalFrame, spec: PathSpec, fleet: ResolvedFleet | None
 ) -> tuple[AllowedArea | None, tuple[str, ...]]:
     """The allowed area, and the check that this boat's own path stays inside it."""
-    if not fence.enabled:
-        return None, ()
+    if not fence.enabled or fence.source == "fc":
+        return None, ()  # a fence from the FC is checked when it arrives
     try:
         area = build_fence_area(fence, frame, Path(source).parent)
     except FenceError as exc:
@@ -435,6 +459,7 @@ def tick_setup(ship: ResolvedShip) -> TickSetup:
     """The tick's view of a ship file."""
     cfg = ship.config
     fleet = ship.fleet
+    from_fc = cfg.path is not None and cfg.path.source == "fc"
     return TickSetup(
         boat_id=cfg.boat_id,
         vessel=ship.vessel,
@@ -458,8 +483,15 @@ def tick_setup(ship: ResolvedShip) -> TickSetup:
             else None
         ),
         record=cfg.records.csv,
-        return_path=slot_path(
+        return_path=None
+        if from_fc
+        else slot_path(
             build_path(dataclasses.replace(ship.path, waypoints=ship.path.waypoints[::-1])),
             -ship.lateral_offset_m,  # the same side of the reference, travelled backwards
         ),
+        path_source="fc" if from_fc else "file",
+        fence_source=ship.fence.source,
+        path_kind=cfg.path.kind if cfg.path is not None else "auto",
+        path_turn_radius_m=cfg.path.turn_radius_m if cfg.path is not None else 10.0,
+        lateral_offset_m=ship.lateral_offset_m,
     )

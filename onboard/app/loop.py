@@ -36,6 +36,7 @@ from onboard.core.supervisor import Supervisor
 from onboard.core.telemetry import Attitude, GlobalPosition
 from onboard.core.tick import RECORD_COLUMNS, OnboardCore, TickInput, TickResult
 from onboard.io.clock import Clock
+from onboard.io.fc_mission_client import FENCE, MISSION
 from onboard.io.fleet_agent import FleetAgent
 from onboard.io.link_health import LinkMonitor
 from onboard.io.mavlink_link import FlightControllerLink
@@ -77,6 +78,7 @@ class Onboard:
         self.period_s = 1.0 / self.cfg.loop.rate_hz
         self._fc_time = link.time_map  # the FC session's map of boot time onto loop time
         self._read_done = time.perf_counter()
+        self._now_s = 0.0  # loop time of the tick being gathered and applied
         self.read_to_write_s = math.nan  # newest telemetry read -> command written, this tick
 
     @property
@@ -103,6 +105,7 @@ class Onboard:
         scheduler) leaves older than messages sent meanwhile (`FcTimeMap`).
         """
         msgs = self.link.poll(now_s)
+        self._now_s = now_s
         self._read_done = time.perf_counter()
         rx_s = max(self.loop_time_s(), now_s) if msgs and self.loop_time_s is not None else now_s
         timed = [
@@ -123,6 +126,7 @@ class Onboard:
             now_s, t_fleet_s, on_time, timed, self.link.fc_alive(now_s),
             hb.custom_mode if hb is not None else None, peers,
             hb.armed if hb is not None else None, self.link.take_operator_commands(),
+            self.link.take_plan_updates(),
         )  # fmt: skip
 
     def apply(self, result: TickResult) -> None:
@@ -140,6 +144,8 @@ class Onboard:
             self.link.send_statustext(severity, text)
         for ack in result.command_acks:
             self.link.send_command_ack(ack)
+        if result.mission_reload:
+            self.link.reload_plan(self._now_s)
         if result.heartbeat:
             self.link.send_heartbeat(*result.heartbeat_state)
         for name, value in result.named_values:
@@ -189,6 +195,16 @@ class LoopStats:
         return out
 
 
+def plan_types(ship: ResolvedShip) -> tuple[int, ...]:
+    """MAV_MISSION_TYPE_* the link keeps in sync with the FC: the mission when the path is
+    the FC's, the fence when its zones are (docs/ground-station.md)."""
+    path = ship.config.path
+    types = (MISSION,) if path is not None and path.source == "fc" else ()
+    if ship.fence.source == "fc":
+        types += (FENCE,)
+    return types
+
+
 def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
     """The service loop. Returns the process exit code."""
     cfg = ship.config
@@ -199,7 +215,9 @@ def run(ship: ResolvedShip, clock: Clock, stop: threading.Event) -> int:
         log.info("records: removed %d oldest run(s) to stay under %g MB", len(removed),
                  cfg.records.max_total_mb)  # fmt: skip
     notifier = ServiceNotifier(SdNotify.from_env())
-    link = FlightControllerLink(cfg.link, thruster_kind=cfg.thrusters.kind)
+    link = FlightControllerLink(
+        cfg.link, thruster_kind=cfg.thrusters.kind, plan_types=plan_types(ship)
+    )
     link.open()
     link_monitor = LinkMonitor(link)  # says what keeps the link from working, and when
     if cfg.records.tlog:

@@ -82,10 +82,19 @@ class FenceConfig:
     station_gain_per_s: float = num(default=0.1, gt=0.0, max=10.0, unit="1/s")
     give_up_distance_m: float = num(default=200.0, gt=0.0, unit="m")
     path_outside: Literal["refuse", "warn"] = "refuse"  # the boat's own path leaves the area
+    # `fc`: the zones are the flight controller's fence (docs/ground-station.md); none here.
+    source: Literal["file", "fc"] = "file"
+
+    def __post_init__(self) -> None:
+        if self.source == "fc" and (
+            self.inclusion_polygons or self.inclusion_circles or self.exclusion_polygons
+            or self.exclusion_circles or self.plan_file
+        ):  # fmt: skip
+            raise ValueError("source: fc takes the zones from the FC; give none here")
 
     @property
     def enabled(self) -> bool:
-        return bool(
+        return self.source == "fc" or bool(
             self.inclusion_polygons
             or self.inclusion_circles
             or self.exclusion_polygons

@@ -14,6 +14,7 @@ compass course of the path and the normal n = [-sin gamma_p, cos gamma_p] points
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -346,15 +347,149 @@ class OffsetPath:
         return np.array([f.x_m for f in frames]), np.array([f.y_m for f in frames])
 
 
+class LegsPath:
+    """Straight legs between waypoints joined by circular arcs (docs/method.md §3.1, "Legs"):
+    what a ground station draws for a mission, with each corner rounded so the heading stays
+    continuous. w is arc length. Each corner's arc has the configured turn radius, smaller
+    where the legs beside it are too short to hold it (the arc takes at most half of each
+    neighbouring leg); min_radius_m is the smallest used. Curvature steps at the tangent
+    points; guidance's reference model smooths the turn rate."""
+
+    def __init__(self, waypoints: Sequence[tuple[float, float]], turn_radius_m: float) -> None:
+        pts = [(float(x), float(y)) for x, y in waypoints]
+        if len(pts) < 2:
+            raise ValueError("a legs path needs at least two waypoints")
+        if not turn_radius_m > 0.0:
+            raise ValueError(f"turn_radius_m must be > 0, got {turn_radius_m}")
+        legs = []
+        for (x0, y0), (x1, y1) in itertools.pairwise(pts):
+            length = math.hypot(x1 - x0, y1 - y0)
+            if length <= 0.0:
+                raise ValueError("a legs path needs consecutive waypoints to differ")
+            legs.append((length, math.atan2(y1 - y0, x1 - x0)))
+        # Per corner: signed turn angle, radius, tangent distance from the waypoint.
+        corners: list[tuple[float, float, float]] = []
+        for k in range(1, len(pts) - 1):
+            turn = math.remainder(legs[k][1] - legs[k - 1][1], 2.0 * math.pi)
+            if abs(turn) < 1e-9:
+                corners.append((0.0, math.inf, 0.0))
+                continue
+            half = math.tan(abs(turn) / 2.0)
+            room = 0.5 * min(legs[k - 1][0], legs[k][0])
+            radius = min(turn_radius_m, room / half)
+            corners.append((turn, radius, radius * half))
+        # Segments: (s0, length, kind, data); a line's data is (x0, y0, gamma), an arc's is
+        # (cx, cy, radius, gamma0, sign).
+        self._segments: list[tuple[float, float, str, tuple[float, ...]]] = []
+        s0 = 0.0
+        cut_in = 0.0  # how much of the current leg's start the previous arc took
+        for k, (length, gamma) in enumerate(legs):
+            cut_out = corners[k][2] if k < len(corners) else 0.0
+            x0 = pts[k][0] + cut_in * math.cos(gamma)
+            y0 = pts[k][1] + cut_in * math.sin(gamma)
+            line_len = length - cut_in - cut_out
+            if line_len > 0.0:
+                self._segments.append((s0, line_len, "line", (x0, y0, gamma)))
+                s0 += line_len
+            if k < len(corners) and corners[k][0] != 0.0:
+                turn, radius, _ = corners[k]
+                sign = 1.0 if turn > 0.0 else -1.0
+                tx = x0 + line_len * math.cos(gamma)
+                ty = y0 + line_len * math.sin(gamma)
+                # The centre lies on the side the path turns to (normal n = [-sin, cos]).
+                cx, cy = tx - sign * radius * math.sin(gamma), ty + sign * radius * math.cos(gamma)
+                arc_len = radius * abs(turn)
+                self._segments.append((s0, arc_len, "arc", (cx, cy, radius, gamma, sign)))
+                s0 += arc_len
+            cut_in = cut_out
+        self._starts = [seg[0] for seg in self._segments]
+        self._length = s0
+        radii = [c[1] for c in corners if c[0] != 0.0]
+        self._min_radius = min(radii) if radii else math.inf
+        self.waypoints = tuple(pts)
+
+    @property
+    def w_start(self) -> float:
+        return 0.0
+
+    @property
+    def w_end(self) -> float:
+        return self._length
+
+    @property
+    def min_radius_m(self) -> float:
+        return self._min_radius
+
+    @property
+    def length_m(self) -> float:
+        return self._length
+
+    def _at(self, seg: tuple[float, float, str, tuple[float, ...]], sigma: float) -> PathFrame:
+        _, _, kind, d = seg
+        if kind == "line":
+            x0, y0, gamma = d
+            return PathFrame(x0 + sigma * math.cos(gamma), y0 + sigma * math.sin(gamma), gamma,
+                             0.0, 1.0)  # fmt: skip
+        cx, cy, radius, gamma0, sign = d
+        gamma = gamma0 + sign * sigma / radius
+        return PathFrame(cx + sign * radius * math.sin(gamma), cy - sign * radius * math.cos(gamma),
+                         gamma, sign / radius, 1.0)  # fmt: skip
+
+    def frame(self, w: float) -> PathFrame:
+        if w <= 0.0 or w >= self._length:
+            # Beyond the ends: the tangent lines.
+            anchor = self._at(self._segments[0], 0.0) if w <= 0.0 else self._end_frame()
+            dw = w if w <= 0.0 else w - self._length
+            return _tangent_extension(anchor, dw)
+        i = bisect.bisect_right(self._starts, w) - 1
+        seg = self._segments[i]
+        return self._at(seg, w - seg[0])
+
+    def _end_frame(self) -> PathFrame:
+        seg = self._segments[-1]
+        return self._at(seg, seg[1])
+
+    def nearest(self, x_m: float, y_m: float) -> float:
+        """Global nearest point over every segment, the ends' tangent lines included."""
+        best_w, best_d = 0.0, math.inf
+        for s0, length, kind, d in self._segments:
+            if kind == "line":
+                x0, y0, gamma = d
+                sigma = (x_m - x0) * math.cos(gamma) + (y_m - y0) * math.sin(gamma)
+            else:
+                cx, cy, radius, gamma0, sign = d
+                # The point's direction from the centre, as the arc's tangent angle.
+                phi = math.atan2(sign * (x_m - cx), -sign * (y_m - cy))
+                sigma = sign * math.remainder(phi - gamma0, 2.0 * math.pi) * radius
+            lo = -math.inf if s0 == 0.0 else 0.0
+            hi = math.inf if s0 + length >= self._length else length
+            sigma = min(max(sigma, lo), hi)
+            w = s0 + sigma
+            f = self.frame(w)
+            dist = math.hypot(x_m - f.x_m, y_m - f.y_m)
+            if dist < best_d:
+                best_w, best_d = w, dist
+        return best_w
+
+    def arc_length(self, w: float) -> float:
+        return w
+
+    def sample(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        frames = [self.frame(float(w)) for w in np.linspace(0.0, self._length, max(n, 2))]
+        return np.array([f.x_m for f in frames]), np.array([f.y_m for f in frames])
+
+
 @dataclass(frozen=True)
 class PathSpec:
     """A path as configured: local (x, y) waypoints in metres.
 
-    kind `auto` is a straight line for two waypoints and a C2 spline for three or more.
+    kind `auto` is a straight line for two waypoints and a C2 spline for three or more;
+    `legs` is straight legs joined by arcs of `turn_radius_m` (a ground station's mission).
     """
 
     waypoints: tuple[tuple[float, float], ...]
-    kind: Literal["auto", "line", "spline"] = "auto"
+    kind: Literal["auto", "line", "spline", "legs"] = "auto"
+    turn_radius_m: float = 10.0  # `legs`: the radius of each corner's arc
 
     def __post_init__(self) -> None:
         n = len(self.waypoints)
@@ -367,6 +502,8 @@ class PathSpec:
         repeated = repeated_waypoint(self.waypoints)
         if repeated is not None:
             raise ValueError(f"waypoints: {repeated}")
+        if not (math.isfinite(self.turn_radius_m) and 0.0 < self.turn_radius_m <= 10_000.0):
+            raise ValueError(f"turn_radius_m: {self.turn_radius_m} outside (0, 10000] m")
 
 
 def repeated_waypoint(points: Sequence[tuple[float, float]]) -> str | None:
@@ -380,7 +517,9 @@ def repeated_waypoint(points: Sequence[tuple[float, float]]) -> str | None:
     return None
 
 
-def build_path(spec: PathSpec) -> StraightPath | SplinePath:
+def build_path(spec: PathSpec) -> StraightPath | SplinePath | LegsPath:
+    if spec.kind == "legs" and len(spec.waypoints) > 2:
+        return LegsPath(spec.waypoints, spec.turn_radius_m)
     if len(spec.waypoints) == 2:
         return StraightPath(spec.waypoints[0], spec.waypoints[1])
     return SplinePath(spec.waypoints)

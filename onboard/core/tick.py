@@ -18,6 +18,7 @@ import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 from onboard.core.autopilot import Autopilot, AutopilotConfig
 from onboard.core.autopilot import TickOutput as ControlOutput
@@ -50,6 +51,7 @@ from onboard.core.operator import (
 from onboard.core.path import Path
 from onboard.core.peer_codec import PeerSample, StatusFlags
 from onboard.core.peer_table import PeerInbox
+from onboard.core.plan import MissionPlan, PlanRefusedError, PlanUpdate, fence_area, mission_plan
 from onboard.core.separation import (
     FenceLimit,
     Neighbour,
@@ -154,7 +156,13 @@ class TickSetup:
     separation: SeparationConfig | None = None  # None: no collision avoidance (no fleet)
     # The boat's own path reversed, for an operator's return (None: none to return along).
     return_path: Path | None = None
-    path_source: str = "file"  # "fc": the path is the FC's mission (reloadable)
+    # "fc": the path (or the fence's zones) come from the FC's mission (fence) and the boat
+    # waits for a valid one; `path` is then only a placeholder until it arrives.
+    path_source: Literal["file", "fc"] = "file"
+    fence_source: Literal["file", "fc"] = "file"
+    path_kind: Literal["auto", "line", "spline", "legs"] = "auto"
+    path_turn_radius_m: float = 10.0
+    lateral_offset_m: float = 0.0  # this boat's slot offset of the reference path
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,6 +181,8 @@ class TickInput:
     fc_armed: bool | None = None  # the newest heartbeat's armed flag (None: not known)
     # Commands a ground station addressed to this companion, in the order they arrived.
     operator_commands: Sequence[OperatorCommand] = ()
+    # Missions and fences downloaded from the FC since the last tick (path/fence source fc).
+    plan_updates: Sequence[PlanUpdate] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -317,6 +327,9 @@ class OnboardCore:
         self._last_fc_failsafe_s = -math.inf  # the FC's own "... Failsafe" STATUSTEXT
         self._servo_neutral_s: float | None = None  # newest SERVO_OUTPUT_RAW at trim: when
         self.operator = OperatorState(can_reload=setup.path_source == "fc")
+        self.fence_area = setup.fence_area
+        self.return_path = setup.return_path
+        self.plan: MissionPlan | None = None  # the FC's mission in force (path source fc)
         self.fc_outputs_neutral_ticks = 0  # ticks we commanded thrust the FC did not apply
 
     # ---- the tick ----------------------------------------------------------------------------
@@ -326,8 +339,12 @@ class OnboardCore:
         now_s, t_fleet_s = inp.now_s, inp.t_fleet_s
         self._ingest(inp, out)
         nav = self.estimator.nav()  # once per tick: everything below uses this state
+        for update in inp.plan_updates:
+            self._take_plan(update, nav, out)
         self._operate(inp.operator_commands, nav, out)
         u_mission = self.setup.mission_speed_at(t_fleet_s)
+        if self.plan is not None:
+            u_mission = self.plan.speed_at(self.autopilot.w, u_mission)
         if self.operator.speed_mps is not None:
             u_mission = self.operator.speed_mps
         if self.fence is not None and nav is not None:
@@ -434,7 +451,7 @@ class OnboardCore:
                 )  # fmt: skip
                 course = math.atan2(nav.vg_y_mps, nav.vg_x_mps)
                 position = (nav.x_m, nav.y_m, course, f.stopping_distance_m)
-            if cmd.command == MAV_CMD_NAV_RETURN_TO_LAUNCH and self.setup.return_path is None:
+            if cmd.command == MAV_CMD_NAV_RETURN_TO_LAUNCH and self.return_path is None:
                 verdict_result, text = MAV_RESULT_DENIED, "return: no path to return along"
                 verdict = None
             else:
@@ -449,12 +466,70 @@ class OnboardCore:
                 continue
             if verdict.mission_reload:
                 out.mission_reload = True
-            if verdict.start_return and self.setup.return_path is not None:
-                self.autopilot.path = self.setup.return_path
+            if verdict.start_return and self.return_path is not None:
+                self.autopilot.path = self.return_path
                 if nav is not None:
                     self.autopilot.reset(nav)
             if verdict.rejoin_path and nav is not None and self.supervisor.engaged:
                 self.autopilot.reset(nav)
+
+    def _take_plan(self, update: PlanUpdate, nav: NavState | None, out: _Outbox) -> None:
+        """A mission or fence from the FC: validated as a ship file's, switched to at once if
+        valid (the guidance joins a new path from wherever the boat is), refused with the reason
+        and the old one kept if not."""
+        setup = self.setup
+        if update.items is None:
+            out.say(SEVERITY_WARNING, update.reason or f"{update.kind}: download failed")
+            return
+        kept = "; old one kept"
+        try:
+            if update.kind == "mission":
+                if not update.items or all(item.seq == 0 for item in update.items):
+                    self._say_waiting("mission", out)
+                    return
+                plan = mission_plan(
+                    update.items, setup.frame, setup.path_kind, setup.path_turn_radius_m,
+                    setup.lateral_offset_m, self.fence_area,
+                )  # fmt: skip
+                self.plan = plan
+                self.autopilot.path = plan.path
+                self.return_path = plan.return_path
+                self.operator.new_mission()
+                if nav is not None and self.supervisor.engaged:
+                    self.autopilot.reset(nav)
+                n = len(plan.mission.geodetic_waypoints)
+                out.say(SEVERITY_NOTICE, f"mission: {n} waypoints from the FC")
+            else:
+                if not update.items:
+                    self._say_waiting("fence", out)
+                    return
+                path = self.plan.path if self.plan is not None else None
+                if setup.path_source == "file":
+                    path = setup.path
+                position = (nav.x_m, nav.y_m) if nav is not None else None
+                area = fence_area(update.items, setup.fence, setup.frame, path, position)
+                self.fence_area = area
+                self.fence = FenceGuard(area, setup.fence)
+                self.fence_state = None
+                out.say(SEVERITY_NOTICE, f"fence: {len(update.items)} items from the FC")
+        except PlanRefusedError as exc:
+            have_old = self.plan is not None if update.kind == "mission" else self.fence is not None
+            out.say(SEVERITY_WARNING, f"{exc}{kept if have_old else ''}")
+
+    def _say_waiting(self, kind: str, out: _Outbox) -> None:
+        have = self.plan is not None if kind == "mission" else self.fence is not None
+        if have:
+            out.say(SEVERITY_WARNING, f"{kind}: the FC holds none; old one kept")
+        else:
+            out.say(SEVERITY_NOTICE, f"{kind}: none on the FC yet, waiting")
+
+    def _plan_blocker(self) -> str:
+        """What a boat whose path or fence comes from the FC still waits for."""
+        if self.setup.path_source == "fc" and self.plan is None:
+            return "no mission on the FC"
+        if self.setup.fence_source == "fc" and self.fence is None:
+            return "no fence on the FC"
+        return ""
 
     # ---- inputs ------------------------------------------------------------------------------
 
@@ -568,9 +643,11 @@ class OnboardCore:
             reasons.append(why)
         if not inp.on_time:
             reasons.append("loop stalled past overrun_fault_s")
-        blocker = ""
+        blocker = self._plan_blocker()
         fence_state = self.fence_state
-        if self.fence is not None and (fence_state is None or fence_state.margin_m < 0.0):
+        if not blocker and (
+            self.fence is not None and (fence_state is None or fence_state.margin_m < 0.0)
+        ):
             blocker = (
                 "no position yet to check the fence"
                 if fence_state is None
@@ -648,7 +725,7 @@ class OnboardCore:
             n = neighbour_from_sample(sample, self.setup.frame)
             self._neighbour_of[boat] = (sample, n)
             fresh.append(n)
-        area = self.setup.fence_area
+        area = self.fence_area
         fence = (
             FenceLimit(area.signed_distance, self.setup.fence.margin_m)
             if area is not None

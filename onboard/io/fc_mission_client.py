@@ -425,6 +425,10 @@ class MissionChangeDetector:
         self._signalled.add(mission_type)
         self._next_s[mission_type] = min(self._next_s[mission_type], now_s)
 
+    def request(self, mission_type: int, now_s: float) -> None:
+        """Download this list again as soon as possible (an operator asked)."""
+        self._signal(mission_type, "request", now_s)
+
     def take_due(self, now_s: float) -> int | None:
         """The item list to download now (marked as being downloaded), or None."""
         due = [

@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from onboard.core.operator import CommandAck as OperatorAck
 from onboard.core.operator import OperatorCommand
+from onboard.core.plan import PlanUpdate
 from onboard.core.thrusters import ThrusterKind
 from onboard.io.fc_messages import (
     DECODED_TYPES,
@@ -40,13 +41,21 @@ from onboard.io.fc_messages import (
     decode,
     decode_operator_command,
 )
-from onboard.io.link_config import TELEMETRY_MESSAGE_IDS, LinkConfig
+from onboard.io.fc_mission_client import MISSION, FcPlanSync
+from onboard.io.link_config import (
+    MISSION_CURRENT_RATE_HZ,
+    TELEMETRY_MESSAGE_IDS,
+    UNUSED_ROVER_STREAM_IDS,
+    LinkConfig,
+)
 from onboard.io.mavframes import FrameScanner, StatustextChunker
 from onboard.io.sticks import INT16_MAX, StickCommand, encode_sticks, pwm_to_manual_control_axis
 
 __all__ = ["REBOOT_BACKSTEP_MS", "FcSession", "FcTimeMap", "fc_rebooted", "named_float_name"]
 
 UINT16_MAX = 65535
+# What the mission sync takes from the FC (MISSION_ACK also reaches the rate-request logic).
+_PLAN_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK", "MISSION_CURRENT"})
 # Operator commands held for the loop between polls; more in one tick is a flood, dropped.
 MAX_OPERATOR_COMMANDS = 16
 # time_boot_ms going back by more than this is a reboot; less is reordering on the link.
@@ -139,9 +148,14 @@ class FcSession:
         cfg: LinkConfig,
         counters: dict[str, int] | None = None,
         thruster_kind: ThrusterKind = "skid",
+        plan_types: tuple[int, ...] = (),
     ) -> None:
         self.cfg = cfg
         self.thruster_kind = thruster_kind  # decides the FC's steering reversal (sticks)
+        # MAV_MISSION_TYPE_* kept in sync with the FC (path or fence source fc), from the
+        # first FC heartbeat on (a download before it would only time out).
+        self.plan_types = plan_types
+        self.plan_sync: FcPlanSync | None = None
         # Shared with the transport by the link, so that one dict tells the whole story.
         self.counters: dict[str, int] = counters if counters is not None else {}
         # Called with every valid frame received, before any filter: the link's tlog records
@@ -203,6 +217,11 @@ class FcSession:
         if msg.get_srcSystem() != self.cfg.target_system:
             self._count("drop_other_sysid")
             return
+        if mtype in _PLAN_MESSAGES:
+            if self.plan_sync is not None:
+                self._send_all(self.plan_sync.on_message(msg, now_s))
+            if mtype != "MISSION_ACK":
+                return
         tel = decode(msg, now_s)
         if tel is None:
             self._count(f"drop_invalid_{mtype}" if mtype in DECODED_TYPES else f"ignored_{mtype}")
@@ -248,6 +267,12 @@ class FcSession:
         alive_before = self.fc_alive(now_s)
         self._last_fc_heartbeat_s = now_s
         self.last_fc_heartbeat = hb
+        if self.plan_types and self.plan_sync is None:
+            self.plan_sync = FcPlanSync(
+                self.cfg.target_system, self.cfg.target_component, self.cfg.source_system,
+                self.cfg.source_component, now_s, mission_types=self.plan_types,
+                counters=self.counters,
+            )  # fmt: skip
         if not alive_before:
             # First contact, or back after a timeout (reboot, cable): its stream rates may be
             # back to the defaults, so ask again; a round still going just carries on (with
@@ -283,9 +308,32 @@ class FcSession:
         self._rate_inflight = None
         self._send_next_rate(now_s)
 
+    def _send_all(self, msgs: list[Any]) -> None:
+        for msg in msgs:
+            self._mav.send(msg)
+
+    def take_plan_updates(self) -> list[PlanUpdate]:
+        """Missions and fences downloaded from the FC since the last call (new content, or a
+        failed download and why)."""
+        if self.plan_sync is None:
+            return []
+        return [
+            PlanUpdate("mission" if e.mission_type == MISSION else "fence", e.items, e.reason)
+            for e in self.plan_sync.take_events()
+        ]
+
+    def reload_plan(self, now_s: float) -> None:
+        """Download the mission (and fence) again now (an operator's MISSION_START)."""
+        if self.plan_sync is not None:
+            for mission_type in self.plan_types:
+                self.plan_sync.detector.request(mission_type, now_s)
+
     def tick(self, now_s: float) -> None:
         """Time passes: a rate request unacknowledged for ``rate_request_retry_s`` while the FC
-        is alive is sent again (the request or its ACK was lost)."""
+        is alive is sent again (the request or its ACK was lost); the mission sync's retries
+        and checks."""
+        if self.plan_sync is not None and self.fc_alive(now_s):
+            self._send_all(self.plan_sync.poll(now_s))
         inflight = self._rate_inflight
         if (
             inflight is not None
@@ -325,22 +373,36 @@ class FcSession:
         A request already in flight stays in flight, so its late ACK is not credited to the
         next one."""
         inflight = self._rate_inflight[0] if self._rate_inflight is not None else None
-        self._rate_queue = [name for name in self.cfg.telemetry_rates_hz if name != inflight]
+        self._rate_queue = [name for name in self._stream_intervals() if name != inflight]
         self.rate_results = {}
         if inflight is None:
             self._send_next_rate(now_s)
+
+    def _stream_intervals(self) -> dict[str, tuple[int, float]]:
+        """Every stream we set: name -> (message id, interval us; -1 = off). The configured
+        rates first, then MISSION_CURRENT (for the mission sync) and the unused streams off."""
+        plan: dict[str, tuple[int, float]] = {
+            name: (TELEMETRY_MESSAGE_IDS[name], 1e6 / hz)
+            for name, hz in self.cfg.telemetry_rates_hz.items()
+        }
+        for name, msg_id in UNUSED_ROVER_STREAM_IDS.items():
+            if name == "MISSION_CURRENT" and self.plan_types:
+                plan[name] = (msg_id, 1e6 / MISSION_CURRENT_RATE_HZ)
+            elif self.cfg.stop_unused_streams:
+                plan[name] = (msg_id, -1.0)
+        return plan
 
     def _send_next_rate(self, now_s: float) -> None:
         if not self._rate_queue:
             return
         name = self._rate_queue.pop(0)
-        interval_us = 1e6 / self.cfg.telemetry_rates_hz[name]
+        msg_id, interval_us = self._stream_intervals()[name]
         self._mav.command_long_send(
             self.cfg.target_system,
             self.cfg.target_component,
             mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
             0,
-            float(TELEMETRY_MESSAGE_IDS[name]),
+            float(msg_id),
             float(interval_us),
             0.0,
             0.0,

@@ -47,6 +47,21 @@ TELEMETRY_MESSAGE_IDS: Mapping[str, int] = MappingProxyType(
     }
 )
 MAX_TELEMETRY_RATE_HZ = 40.0  # Rover refuses faster at its default 50 Hz loop
+# Rover's default streams (its SRn_* stream rates on the port) that usv-onboard does not read,
+# as Rover 4.7's SITL sends them on serial0. With `stop_unused_streams` each is turned off on
+# our own link (SET_MESSAGE_INTERVAL -1, which that Rover accepts for every one), so they take
+# no bandwidth; a ground station on another port keeps its own rates. MISSION_CURRENT is kept
+# (at 1 Hz) when the mission or fence comes from the FC: it signals a new upload.
+UNUSED_ROVER_STREAM_IDS: Mapping[str, int] = MappingProxyType(
+    {
+        "SYSTEM_TIME": 2, "RAW_IMU": 27, "SCALED_PRESSURE": 29, "LOCAL_POSITION_NED": 32,
+        "RC_CHANNELS_SCALED": 34, "MISSION_CURRENT": 42, "RC_CHANNELS": 65, "VFR_HUD": 74,
+        "SCALED_IMU2": 116, "POWER_STATUS": 125, "SCALED_IMU3": 129, "SCALED_PRESSURE2": 137,
+        "BATTERY_STATUS": 147, "MEMINFO": 152, "AHRS": 163, "SIMSTATE": 164, "AHRS2": 178,
+        "EKF_STATUS_REPORT": 193, "VIBRATION": 241,
+    }
+)  # fmt: skip
+MISSION_CURRENT_RATE_HZ = 1.0
 
 
 def _default_rates() -> Mapping[str, float]:
@@ -90,6 +105,7 @@ class LinkConfig:
     steering_channel: PwmChannel = field(default_factory=PwmChannel)  # RC1
     throttle_channel: PwmChannel = field(default_factory=PwmChannel)  # RC3
     fc_reverses_steering_when_reversing: bool = True  # PILOT_STEER_TYPE = 0 on the FC
+    stop_unused_streams: bool = True  # turn off Rover's default streams we do not read
     rate_request_retry_s: float = 0.5
     # Rover enters HOLD on a GCS failsafe (our heartbeat stopped: we died or the link did) and
     # stays there. When HOLD began while we were not in control, ask for MANUAL back; a HOLD an

@@ -23,6 +23,7 @@ from collections.abc import Callable
 
 from onboard.core.operator import CommandAck as OperatorAck
 from onboard.core.operator import OperatorCommand
+from onboard.core.plan import PlanUpdate
 from onboard.core.telemetry import ROVER_MODE_HOLD, ROVER_MODE_MANUAL
 from onboard.core.thrusters import ThrusterKind
 from onboard.io.fc_messages import (
@@ -97,11 +98,12 @@ class FlightControllerLink:
         cfg: LinkConfig,
         wall_clock_s: Callable[[], float] = time.time,
         thruster_kind: ThrusterKind = "skid",
+        plan_types: tuple[int, ...] = (),
     ) -> None:
         # wall_clock_s stamps tlog records only (fleet time: GNSS-disciplined UTC at sea).
         self.cfg = cfg
         self.counters: dict[str, int] = {}
-        self.session = FcSession(cfg, self.counters, thruster_kind)
+        self.session = FcSession(cfg, self.counters, thruster_kind, plan_types)
         self.transport = FcTransport(cfg, self._count, wall_clock_s)
         self.session.rx_frame_tap = self.transport.log_frame
 
@@ -238,6 +240,12 @@ class FlightControllerLink:
 
     def take_operator_commands(self) -> list[OperatorCommand]:
         return self.session.take_operator_commands()
+
+    def take_plan_updates(self) -> list[PlanUpdate]:
+        return self.session.take_plan_updates()
+
+    def reload_plan(self, now_s: float) -> None:
+        self.session.reload_plan(now_s)
 
     def send_command(self, throttle: float, steering: float) -> StickCommand | None:
         """Mixer-level throttle and steering in [-1, 1] (as from
