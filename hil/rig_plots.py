@@ -407,16 +407,17 @@ def _estimate_figure(
         for k, boat in enumerate(boats):
             rec = records.get(boat)
             tr = traces.get(boat)
-            if rec is None or tr is None or "x_m" not in rec.numbers:
+            if rec is None or tr is None:
                 continue
             t = rec.t_s
+            nan = np.full_like(t, np.nan)
+            n = {c: rec.numbers.get(c, nan) for c in ("x_m", "y_m", "y_e_m", "psi_rad", "u_mps")}
             # The truth at the record's ticks (the pivot point, as the estimator reports it).
             x = np.interp(t, tr.t_s, tr.x_m)
             y = np.interp(t, tr.t_s, tr.y_m)
             psi = np.interp(t, tr.t_s, np.unwrap(tr.psi_rad))
             u = np.interp(t, tr.t_s, tr.u_mps)
             y_e = np.interp(t, tr.t_s, tr.y_e_m)
-            n = rec.numbers
             errs = (
                 np.hypot(n["x_m"] - x, n["y_m"] - y),
                 n["y_e_m"] - y_e,
@@ -714,7 +715,7 @@ def _link_figure(
             ax.set_title(what, fontsize=9, loc="left")
             ax.grid(True, alpha=0.4)
             if ax.get_legend_handles_labels()[0]:
-                ax.legend(loc="upper right", fontsize=8)
+                ax.legend(loc="best", fontsize=8)
         axes[-1].set_xlabel("time [s]")
         fig.suptitle(f"{title}: GNSS fix age, link traffic and counters")
         fig.savefig(path, dpi=_DPI)
