@@ -57,7 +57,7 @@ out of range saturates), since Rover's integer fields cannot hold NaN.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal
@@ -151,6 +151,9 @@ class EmulatorConfig:
     default_rates_hz: Mapping[str, float] = field(default_factory=_default_rates)
     # Rover boots disarmed; an operator arms it (MAV_CMD_COMPONENT_ARM_DISARM).
     armed_at_start: bool = False
+    # Links besides the companion's (link 0): ground stations, as SITL's extra serial ports.
+    # Rover routes between its links (MAVLink_routing): see FlightControllerEmulator.receive.
+    gcs_links: int = 0
     arming_check: bool = True  # ARMING_CHECK: refuse to arm with RC1 or RC3 off neutral
 
     def __post_init__(self) -> None:
@@ -176,6 +179,8 @@ class EmulatorConfig:
             raise ValueError("EmulatorConfig.steering_throttle_mix must be in [0, 1]")
         if not -1.0 <= self.thrust_expo <= 1.0:
             raise ValueError("EmulatorConfig.thrust_expo must be in [-1, 1]")
+        if not 0 <= self.gcs_links <= 4:
+            raise ValueError("EmulatorConfig.gcs_links must be in 0..4")
         if self.sched_loop_rate_hz <= 0:
             raise ValueError("EmulatorConfig.sched_loop_rate_hz must be > 0")
         for name, hz in self.default_rates_hz.items():
@@ -242,6 +247,34 @@ class _ByteSink:
 
     def write(self, buf: bytes) -> None:
         self.data += buf
+
+
+# REQUEST_DATA_STREAM's stream groups (ArduPilot's SRn_* parameters) and the emulated messages
+# in each (GCS_MAVLINK::stream_entries for Rover).
+_DATA_STREAMS: Mapping[int, tuple[str, ...]] = MappingProxyType(
+    {
+        mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT", "MISSION_CURRENT"),
+        mavlink2.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),
+        mavlink2.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT",),
+        mavlink2.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    }
+)
+
+
+class _Link:
+    """One MAVLink channel of the FC: its parser, its output, its own stream rates."""
+
+    def __init__(self, count: Callable[[str, int], None], rates_hz: Mapping[str, float],
+                 boot_time_s: float) -> None:  # fmt: skip
+        self.scanner = FrameScanner(count)
+        self.sink = _ByteSink()
+        # Integer microseconds, like ArduPilot's integer ms, so rates are exact over time.
+        self.interval_us: dict[str, int | None] = {}
+        self.next_due_us: dict[str, int] = {}
+        for name in STREAM_IDS:
+            hz = rates_hz.get(name, 0.0)
+            self.interval_us[name] = round(1e6 / hz) if hz > 0.0 else None
+            self.next_due_us[name] = _us(boot_time_s)
 
 
 def _clip(value: float, low: float, high: float) -> float:
@@ -324,11 +357,15 @@ class FlightControllerEmulator:
 
     def _reset(self, boot_time_s: float) -> None:
         self._boot_time_s = boot_time_s
-        self._sink = _ByteSink()
+        self._links = [
+            _Link(self._count, self.cfg.default_rates_hz, boot_time_s)
+            for _ in range(1 + self.cfg.gcs_links)
+        ]
         self._mav: Any = mavlink2.MAVLink(
-            self._sink, srcSystem=self.cfg.system_id, srcComponent=self.cfg.component_id
+            self._links[0].sink, srcSystem=self.cfg.system_id, srcComponent=self.cfg.component_id
         )
-        self._scanner = FrameScanner(self._count)
+        self._reply_link = 0  # the link the message being handled came in on
+        self._routes: dict[int, set[int]] = {}  # system id -> the links it was seen on
         # Uncapped: the emulator's texts are its own, fixed and under 100 characters.
         self._texts = StatustextChunker(max_chunks=None)
         self._override_us = [0] * 18
@@ -338,13 +375,6 @@ class FlightControllerEmulator:
         self._failsafe_triggered = False
         self._mode = MODE_MANUAL
         self._armed = self.cfg.armed_at_start
-        # Integer microseconds, like ArduPilot's integer ms, so rates are exact over time.
-        self._interval_us: dict[str, int | None] = {}
-        self._next_due_us: dict[str, int] = {}
-        for name in STREAM_IDS:
-            hz = self.cfg.default_rates_hz.get(name, 0.0)
-            self._interval_us[name] = round(1e6 / hz) if hz > 0.0 else None
-            self._next_due_us[name] = _us(boot_time_s)
 
     def reboot(self, now_s: float) -> None:
         """Power-cycle: streams back to defaults, overrides and failsafe state gone."""
@@ -372,8 +402,8 @@ class FlightControllerEmulator:
     def armed(self) -> bool:
         return self._armed
 
-    def stream_interval_s(self, name: str) -> float | None:
-        interval_us = self._interval_us.get(name)
+    def stream_interval_s(self, name: str, link: int = 0) -> float | None:
+        interval_us = self._links[link].interval_us.get(name)
         return None if interval_us is None else interval_us / 1e6
 
     def gcs_failsafe_active(self, now_s: float) -> bool:
@@ -382,18 +412,49 @@ class FlightControllerEmulator:
 
     # ---- input -----------------------------------------------------------------------------
 
-    def receive(self, data: bytes, now_s: float) -> None:
-        """Feed raw bytes from the companion. Never raises."""
+    def receive(self, data: bytes, now_s: float, link: int = 0) -> None:
+        """Feed raw bytes from a link (0: the companion; 1..gcs_links: ground stations).
+        Never raises.
+
+        Routing as ArduPilot's MAVLink_routing::check_and_forward: every system id is learnt on
+        the link it speaks on; a message for another system goes, unchanged, to the links that
+        system was seen on and is not handled here; a broadcast (no target, or target 0) goes
+        to every other link and is handled here too."""
+        channel = self._links[link]
         try:
-            self._count("rx_bytes", len(data))
-            for msg in self._scanner.feed(data):
+            self._count("rx_bytes" if link == 0 else f"rx_bytes_link{link}", len(data))
+            for msg in channel.scanner.feed(data):
                 try:
-                    self._handle(msg, now_s)
+                    if self._route(msg, link):
+                        self._reply_link = link
+                        self._handle(msg, now_s)
                 except Exception:
                     self._count("rx_handler_error")
+                finally:
+                    self._reply_link = 0
         except Exception:
             self._count("rx_internal_error")
-            self._scanner = FrameScanner(self._count)
+            channel.scanner = FrameScanner(self._count)
+
+    def _route(self, msg: Any, link: int) -> bool:
+        """Forward what belongs to other links; True when this FC should handle it."""
+        self._routes.setdefault(msg.get_srcSystem(), set()).add(link)
+        if len(self._links) == 1:
+            return True
+        target = getattr(msg, "target_system", None)
+        if msg.get_type() == "MANUAL_CONTROL":
+            target = msg.target
+        if target == self.cfg.system_id:
+            return True
+        if target is None or target == 0:
+            out = [i for i in range(len(self._links)) if i != link]
+        else:
+            out = [i for i in self._routes.get(target, ()) if i != link]
+        raw = bytes(msg.get_msgbuf())
+        for i in out:
+            self._links[i].sink.write(raw)
+            self._count(f"routed_to_link{i}")
+        return target is None or target == 0
 
     def _handle(self, msg: Any, now_s: float) -> None:
         self._update(now_s)
@@ -428,8 +489,10 @@ class FlightControllerEmulator:
             else:
                 self._count("inbox_full")
         elif mtype in MISSION_MESSAGE_TYPES:
-            for reply in self._missions.handle(msg, now_s):
-                self._send(reply.msg)
+            for reply in self._missions.handle(msg, now_s, self._reply_link):
+                self._send(reply.msg, reply.link)
+        elif mtype == "REQUEST_DATA_STREAM":
+            self._request_data_stream(msg, now_s)
         elif mtype == "SET_MODE":
             result = self._set_mode(msg.base_mode, msg.custom_mode)
             self._send(
@@ -541,6 +604,20 @@ class FlightControllerEmulator:
         self._mode = custom_mode
         return int(mavlink2.MAV_RESULT_ACCEPTED)
 
+    def _request_data_stream(self, msg: Any, now_s: float) -> None:
+        """REQUEST_DATA_STREAM (what MAVProxy asks by default): a stream group's rate on the
+        requesting link; MAV_DATA_STREAM_ALL sets every group. No reply, as in ArduPilot."""
+        groups = (
+            list(_DATA_STREAMS) if msg.req_stream_id == mavlink2.MAV_DATA_STREAM_ALL
+            else [msg.req_stream_id]
+        )  # fmt: skip
+        hz = msg.req_message_rate if msg.start_stop else 0
+        channel = self._links[self._reply_link]
+        for group in groups:
+            for name in _DATA_STREAMS.get(group, ()):
+                channel.interval_us[name] = round(1e6 / hz) if hz > 0 else None
+                channel.next_due_us[name] = _us(now_s)
+
     def _set_message_interval(self, p1: float, p2: float, p3: float, now_s: float) -> int:
         denied = int(mavlink2.MAV_RESULT_DENIED)
         if not (math.isfinite(p1) and math.isfinite(p2)) or p3 != 0.0:
@@ -572,8 +649,9 @@ class FlightControllerEmulator:
                 f"Requested rate for message ID {msg_id} too fast. Increase SCHED_LOOP_RATE",
             )
             return denied
-        self._interval_us[name] = interval_ms * 1000 if interval_ms else None
-        self._next_due_us[name] = _us(now_s) + interval_ms * 1000
+        channel = self._links[self._reply_link]
+        channel.interval_us[name] = interval_ms * 1000 if interval_ms else None
+        channel.next_due_us[name] = _us(now_s) + interval_ms * 1000
         return int(mavlink2.MAV_RESULT_ACCEPTED)
 
     # ---- state machine ---------------------------------------------------------------------
@@ -694,13 +772,22 @@ class FlightControllerEmulator:
             if key in _INTERNAL_ERROR_COUNTERS or key.startswith(_ENCODE_ERROR_PREFIX)
         }
 
-    def _send(self, msg: Any) -> None:
-        self._mav.send(msg)
+    def _send(self, msg: Any, link: int | Hashable | None = -1) -> None:
+        """To ``link``; -1: the link being answered; None: every link."""
+        if link == -1:
+            link = self._reply_link
+        targets = range(len(self._links)) if link is None else [link]
+        for i in targets:
+            if not isinstance(i, int) or not 0 <= i < len(self._links):
+                continue
+            self._mav.file = self._links[i].sink
+            self._mav.send(msg)
 
     def _statustext(self, severity: int, text: str) -> None:
-        """STATUSTEXT, chunked over 50-byte pieces (MAVLink 2 id/chunk_seq) like ArduPilot."""
+        """STATUSTEXT, chunked over 50-byte pieces (MAVLink 2 id/chunk_seq) like ArduPilot,
+        on every link (GCS_SEND_TEXT)."""
         for text_id, seq, chunk in self._texts.split(text):
-            self._send(self._mav.statustext_encode(severity, chunk, text_id, seq))
+            self._send(self._mav.statustext_encode(severity, chunk, text_id, seq), None)
 
     def _boot_ms(self, now_s: float) -> int:
         return _c_int((now_s - self._boot_time_s) * 1000.0, 0, 2**32 - 1)
@@ -711,25 +798,37 @@ class FlightControllerEmulator:
         if sensors.fix_type >= 3:
             self._missions.observe_fix(sensors.lat_deg, sensors.lon_deg, sensors.alt_m)
         for reply in self._missions.update(now_s):
-            self._send(reply.msg)
+            self._send(reply.msg, reply.link)
         now_us = _us(now_s)
-        for name in STREAM_IDS:
-            interval_us = self._interval_us[name]
-            if interval_us is None or now_us < self._next_due_us[name]:
-                continue
-            next_due_us = self._next_due_us[name] + interval_us
-            # Never burst to catch up after a gap in ticks.
-            self._next_due_us[name] = next_due_us if next_due_us > now_us else now_us + interval_us
-            try:
-                self._send(self._encode(name, now_s, sensors))
-                self._count(f"tx_{name}")
-            except Exception:
-                self._count(f"{_ENCODE_ERROR_PREFIX}{name}")
-        data = bytes(self._sink.data)
-        self._sink.data.clear()
+        for index, channel in enumerate(self._links):
+            for name in STREAM_IDS:
+                interval_us = channel.interval_us[name]
+                if interval_us is None or now_us < channel.next_due_us[name]:
+                    continue
+                next_due_us = channel.next_due_us[name] + interval_us
+                # Never burst to catch up after a gap in ticks.
+                channel.next_due_us[name] = (
+                    next_due_us if next_due_us > now_us else now_us + interval_us
+                )
+                try:
+                    self._send(self._encode(name, now_s, sensors), index)
+                    self._count(f"tx_{name}" if index == 0 else f"tx_link{index}_{name}")
+                except Exception:
+                    self._count(f"{_ENCODE_ERROR_PREFIX}{name}")
+        sink = self._links[0].sink
+        data = bytes(sink.data)
+        sink.data.clear()
         if self.muted:
             self._count("tx_muted_bytes", len(data))
             return b""
+        return data
+
+    def take_link_output(self, link: int) -> bytes:
+        """What went out on a ground-station link since the last call (its telemetry is made
+        by :meth:`tick`, its replies and routed frames by :meth:`receive`)."""
+        sink = self._links[link].sink
+        data = bytes(sink.data)
+        sink.data.clear()
         return data
 
     def _encode(self, name: str, now_s: float, s: SensorSnapshot) -> Any:

@@ -459,7 +459,7 @@ def test_an_exception_inside_the_emulator_fails_the_check(
 
     emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True))
     if target == "_scanner":
-        monkeypatch.setattr(emu, "_scanner", Broken())
+        monkeypatch.setattr(emu._links[0], "scanner", Broken())
     else:
         monkeypatch.setattr(emu, target, boom)
     emu.receive(Encoder().heartbeat(), 0.0)
@@ -500,3 +500,56 @@ def test_split_frames_reassemble() -> None:
         emu.receive(bytes([b]), 0.0)
     assert emu.counters["rx_RC_CHANNELS_OVERRIDE"] == 20
     assert_no_internal_error(emu)
+
+
+# ---- a ground-station link: routing as ArduPilot's MAVLink_routing -------------------------------
+
+
+def test_gcs_link_sees_the_companion_and_reaches_it_and_each_link_has_its_own_rates() -> None:
+    emu = FlightControllerEmulator(EmulatorConfig(armed_at_start=True, gcs_links=1))
+    companion, gcs = Encoder(255, 191), Encoder(254, 190)
+    emu.receive(companion.heartbeat(), 0.0, link=0)
+    emu.receive(gcs.heartbeat(), 0.0, link=1)
+    companion.mav.statustext_send(6, b"USV active: engaged")
+    companion.mav.named_value_float_send(0, b"xte", 0.25)
+    emu.receive(companion.take(), 0.1, link=0)
+    at_gcs = decode_all(emu.take_link_output(1))
+    assert {m.get_type() for m in at_gcs} >= {"HEARTBEAT", "STATUSTEXT", "NAMED_VALUE_FLOAT"}
+    assert all(m.get_srcSystem() == 255 for m in at_gcs)  # forwarded unchanged
+    # A command for the companion: forwarded to its link, not answered by the FC.
+    gcs.mav.command_long_send(255, 191, 178, 0, 1, 2.5, -1, 0, 0, 0, 0)
+    emu.receive(gcs.take(), 0.2, link=1)
+    assert [m.get_type() for m in decode_all(emu.tick(0.2, SENSORS))
+            if m.get_srcSystem() == 254] == ["HEARTBEAT", "COMMAND_LONG"]  # fmt: skip
+    assert not [m for m in decode_all(emu.take_link_output(1)) if m.get_type() == "COMMAND_ACK"]
+    # A command for the FC from the GCS: answered on the GCS's link only.
+    gcs.mav.command_long_send(1, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 1, MODE_HOLD, 0, 0, 0, 0, 0)
+    emu.receive(gcs.take(), 0.3, link=1)
+    assert emu.mode == MODE_HOLD
+    assert [m.result for m in decode_all(emu.take_link_output(1))
+            if m.get_type() == "COMMAND_ACK"] == [mavlink2.MAV_RESULT_ACCEPTED]  # fmt: skip
+    assert not [m for m in decode_all(emu.tick(0.3, SENSORS)) if m.get_type() == "COMMAND_ACK"]
+    # Rates per link: the GCS asks for positions at 4 Hz, the companion's stay as they are.
+    gcs.mav.request_data_stream_send(1, 1, mavlink2.MAV_DATA_STREAM_POSITION, 4, 1)
+    emu.receive(gcs.take(), 1.0, link=1)
+    assert emu.stream_interval_s("GLOBAL_POSITION_INT", link=1) == pytest.approx(0.25)
+    assert emu.stream_interval_s("GLOBAL_POSITION_INT", link=0) == pytest.approx(1.0)
+    out = bytearray()
+    for k in range(1, 2001):
+        emu.tick(1.0 + k * 0.001, SENSORS)
+        out += emu.take_link_output(1)
+    positions = [m for m in decode_all(bytes(out)) if m.get_type() == "GLOBAL_POSITION_INT"]
+    assert 7 <= len(positions) <= 9  # 4 Hz over 2 s
+
+
+def test_a_mission_uploaded_on_the_gcs_link_is_answered_there() -> None:
+    emu = FlightControllerEmulator(EmulatorConfig(gcs_links=1))
+    gcs = Encoder(254, 190)
+    gcs.mav.mission_count_send(1, 1, 2, mavlink2.MAV_MISSION_TYPE_MISSION)
+    emu.receive(gcs.take(), 0.0, link=1)
+    requests = [
+        m for m in decode_all(emu.take_link_output(1)) if m.get_type().startswith("MISSION_REQ")
+    ]
+    assert requests and requests[0].seq == 0
+    assert not [m for m in decode_all(emu.tick(0.0, SENSORS)) if m.get_type().startswith("MISSION")
+                and m.get_type() != "MISSION_CURRENT"]  # fmt: skip
