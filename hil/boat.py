@@ -130,7 +130,12 @@ class SimulatedBoat:
     """One boat: plant, sensors, flight-controller emulator and their bookkeeping. No I/O."""
 
     def __init__(
-        self, boat_id: str, index: int, resolved: ResolvedScenario, frame: LocalFrame
+        self,
+        boat_id: str,
+        index: int,
+        resolved: ResolvedScenario,
+        frame: LocalFrame,
+        gcs_links: int = 0,
     ) -> None:
         cfg = resolved.config
         hil: HilSpec = cfg.hil
@@ -146,7 +151,9 @@ class SimulatedBoat:
             ini.x_m, ini.y_m, math.radians(ini.psi_deg), ini.u_mps, ini.v_mps, ini.r_rad_s
         )
         self.sensors = SensorSuite(replace(hil.sensors, seed=hil.seed + index))
-        self.emulator = FlightControllerEmulator(hil.emulator.emulator_config(hil.thrusters.kind))
+        self.emulator = FlightControllerEmulator(
+            hil.emulator.emulator_config(hil.thrusters.kind, gcs_links)
+        )
         self._arm_at_s = hil.emulator.arm_at_s  # next time the bench operator tries to arm
         # Every fault the scenario names for this boat; the link faults among them are for
         # whoever carries the bytes (the sensor and telemetry faults act here).
@@ -188,6 +195,16 @@ class SimulatedBoat:
         self._bench_operator(t_s)
         self.outputs = self.emulator.outputs(t_s)
         return texts
+
+    def receive_gcs(self, data: bytes, t_s: float) -> None:
+        """Bytes from a ground station on the FC's second link (`usv-hil serve --gcs`)."""
+        if data:
+            self.emulator.receive(data, t_s, link=1)
+
+    def gcs_output(self) -> bytes:
+        """What the FC sends on its ground-station link (its telemetry at the GCS's rates, its
+        replies, and the companion's frames routed to it)."""
+        return self.emulator.take_link_output(1)
 
     def _bench_operator(self, t_s: float) -> None:
         """The operator who arms the flight controller from `hil.emulator.arm_at_s` on, and

@@ -7,6 +7,11 @@ import sys
 
 from onboard.core.schema import ConfigError
 
+_GCS_HELP = (
+    "udpout:HOST:PORT: boat i's flight controller also talks to a ground station at PORT + i - 1 "
+    "(MAVProxy: --master=udpin:0.0.0.0:PORT --source-system 254)"
+)
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="usv-hil", description=__doc__)
@@ -25,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     srv.add_argument("--link-dir", required=True, help="directory for the <boat>.pty links")
     srv.add_argument("--clock", required=True, help="shared clock file to publish sim time in")
     srv.add_argument("--speed", type=float, help="sim seconds per wall second (default: hil)")
+    srv.add_argument("--gcs", help=_GCS_HELP)
     srv.add_argument(
         "--wait-onboard-s",
         type=float,
@@ -39,14 +45,16 @@ def main(argv: list[str] | None = None) -> int:
     rig.add_argument("--variant", help="run only this variant (default: all)")
     rig.add_argument("--speed", type=float, help="sim seconds per wall second (default: hil)")
     rig.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    rig.add_argument("--gcs", help=_GCS_HELP)
     args = parser.parse_args(argv)
 
     if args.command == "rig":
         from hil.rig import rig_main
 
         return rig_main(
-            args.scenario, args.out, args.variant, speed=args.speed, plots=not args.no_plots
-        )
+            args.scenario, args.out, args.variant, speed=args.speed, plots=not args.no_plots,
+            gcs=args.gcs,
+        )  # fmt: skip
     if args.command == "serve":
         return _serve(args)
 
@@ -67,7 +75,15 @@ def _serve(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from hil.scenario import resolve
-    from hil.serve import serve, with_speed
+    from hil.serve import parse_gcs, serve, with_speed
+
+    gcs = None
+    if args.gcs is not None:
+        try:
+            gcs = parse_gcs(args.gcs)
+        except ValueError as exc:
+            print(f"usv-hil serve: --gcs: {exc}", file=sys.stderr)
+            return 2
 
     try:
         resolved = resolve(args.scenario, args.variant)
@@ -109,7 +125,7 @@ def _serve(args: argparse.Namespace) -> int:
     try:
         result = serve(
             scenario, Path(args.out), link_dir, Path(args.clock), stop, ready,
-            wait_for_onboard_s=args.wait_onboard_s,
+            wait_for_onboard_s=args.wait_onboard_s, gcs=gcs,
         )  # fmt: skip
     except OSError as exc:  # a link path taken by a real file, an unwritable directory, ...
         print(f"usv-hil serve: {exc}", file=sys.stderr)

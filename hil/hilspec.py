@@ -48,7 +48,7 @@ class EmulatorSpec:
     arm_at_s: float | None = num(default=0.0, min=0.0, unit="s")
     arming_check: bool = True  # ARMING_CHECK: refuse to arm with RC1 or RC3 off neutral
 
-    def emulator_config(self, frame: ThrusterKind) -> EmulatorConfig:
+    def emulator_config(self, frame: ThrusterKind, gcs_links: int = 0) -> EmulatorConfig:
         # MOT_THST_EXPO stays 0: the thruster model's thrust_expo is the end-to-end curve.
         return EmulatorConfig(
             system_id=1,
@@ -58,6 +58,7 @@ class EmulatorSpec:
             gcs_failsafe_enabled=self.gcs_failsafe_enabled,
             gcs_failsafe_timeout_s=self.gcs_failsafe_timeout_s,
             arming_check=self.arming_check,
+            gcs_links=gcs_links,
         )
 
 

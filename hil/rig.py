@@ -31,7 +31,7 @@ import yaml
 from hil.procs import Child, apply_process_fault, wait_for
 from hil.scenario import ResolvedScenario, resolve
 from hil.scoring import load_truth, score_truth, trace_from_truth, xi_from_truth
-from hil.serve import with_speed
+from hil.serve import parse_gcs, with_speed
 from hil.shipfiles import (
     check_rig_scenario,
     fleet_file_for,
@@ -95,9 +95,13 @@ def write_run_files(
 
 
 def run_variant(
-    r: ResolvedScenario, out_dir: Path, progress: Progress | None = print
+    r: ResolvedScenario,
+    out_dir: Path,
+    progress: Progress | None = print,
+    gcs: str | None = None,
 ) -> dict[str, Any]:
-    """Run one variant with real processes; returns its metrics.json entry."""
+    """Run one variant with real processes; returns its metrics.json entry. ``gcs``
+    (`udpout:HOST:PORT`) gives each boat's flight controller a ground-station link."""
     cfg = r.config
     # Absolute: a ship file resolves the paths in it relative to itself, not to our cwd.
     out_dir = out_dir.resolve()
@@ -118,7 +122,7 @@ def run_variant(
         [sys.executable, "-m", "hil.cli", "serve", str(write_resolved_scenario(r, out_dir)),
          "--variant", r.variant, "--out", str(out_dir), "--link-dir", str(link_dir),
          "--clock", str(clock_path), "--speed", str(cfg.hil.speed_factor),
-         "--wait-onboard-s", "60"],
+         "--wait-onboard-s", "60", *(["--gcs", gcs] if gcs is not None else [])],
         out_dir / "serve.log",
     )  # fmt: skip
     onboards = {
@@ -272,8 +276,11 @@ def rig_main(
     speed: float | None = None,
     progress: Progress | None = print,
     plots: bool = True,
+    gcs: str | None = None,
 ) -> int:
     try:
+        if gcs is not None:
+            host, port = parse_gcs(gcs)
         resolved = resolve(scenario, variant)
         if speed is not None:
             resolved = [with_speed(r, speed) for r in resolved]
@@ -282,6 +289,12 @@ def rig_main(
     except ConfigError as exc:
         print(f"usv-hil: config error: {exc}", file=sys.stderr)
         return 2
+    except ValueError as exc:
+        print(f"usv-hil rig: --gcs: {exc}", file=sys.stderr)
+        return 2
+    if gcs is not None and progress:
+        for i, b in enumerate(resolved[0].config.boats):
+            progress(f"ground station: {b}'s flight controller sends to udp {host}:{port + i}")
     warning = next((w for r in resolved if (w := hil_defaults_warning(r)) is not None), None)
     if warning is not None:
         print(warning, file=sys.stderr, flush=True)
@@ -293,7 +306,7 @@ def rig_main(
                 f"{r.config.name} / {r.variant}: rig, {len(r.config.boats)} boat(s), "
                 f"{r.config.duration_s:.0f} s"
             )
-        runs[r.variant] = run_variant(r, out_dir / r.variant, progress)
+        runs[r.variant] = run_variant(r, out_dir / r.variant, progress, gcs)
         if progress:
             run = runs[r.variant]
             codes = run["exit_codes"]

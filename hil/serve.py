@@ -40,7 +40,7 @@ import numpy as np
 from hil.boat import TRACKED_VALUES, TRUTH_COLUMNS, SimulatedBoat, forces_from_outputs
 from hil.faults import FaultyTransport
 from hil.scenario import ResolvedScenario
-from hil.transport import PtyTransport
+from hil.transport import PtyTransport, UdpTransport
 from onboard.core.geo import LocalFrame
 from onboard.io.clock import AckFollower, SharedClockWriter, ack_path_for
 from onboard.io.mavframes import split_frames
@@ -85,10 +85,13 @@ class _BoatPort:
         link_dir: Path,
         out_dir: Path,
         frame: LocalFrame,
+        gcs: tuple[str, int] | None = None,
     ) -> None:
         hil = resolved.config.hil
         self.boat_id = boat_id
-        self.sim = SimulatedBoat(boat_id, index, resolved, frame)
+        self.sim = SimulatedBoat(boat_id, index, resolved, frame, 1 if gcs is not None else 0)
+        # Boat i's FC talks to a ground station at the GCS port + i (as udpout: we send first).
+        self.gcs = UdpTransport(remote=(gcs[0], gcs[1] + index)) if gcs is not None else None
         self.counters: dict[str, int] = {}
         self.link_path = link_dir / f"{boat_id}.pty"
         self.pty = PtyTransport(self.link_path)
@@ -111,6 +114,8 @@ class _BoatPort:
         self.counters[key] = self.counters.get(key, 0) + n
 
     def receive(self, t_s: float) -> None:
+        if self.gcs is not None:
+            self.sim.receive_gcs(self.gcs.read(), t_s)
         self.link.advance(t_s)
         for severity, src, text in self.sim.receive(self.link.read(), t_s):
             clean = text.replace("\t", " ").replace("\n", " ").replace("\r", " ")
@@ -123,6 +128,9 @@ class _BoatPort:
                 self._count("tx_dropped_frames")
         if not self.link.cut:
             self.pty.flush()  # keep the backlog moving even on steps with nothing new
+        if self.gcs is not None:
+            for frame in split_frames(self.sim.gcs_output()):
+                self.gcs.write(frame)
 
     def record(self, t_s: float, current_x_mps: float, current_y_mps: float) -> None:
         row = self.sim.truth_row(t_s, current_x_mps, current_y_mps, self.link.cut)
@@ -151,6 +159,7 @@ class _BoatPort:
             "faults": dict(fc),
             "tap": sim["tap"],
             "emulator": sim["emulator"],
+            **({"gcs": dict(self.gcs.counters)} if self.gcs is not None else {}),
         }
 
     def close(self) -> None:
@@ -158,6 +167,8 @@ class _BoatPort:
             with contextlib.suppress(OSError):
                 f.close()
         self.link.close()
+        if self.gcs is not None:
+            self.gcs.close()
 
 
 # --------------------------------------------------------------------------- the loop
@@ -171,8 +182,12 @@ def serve(
     stop: threading.Event | None = None,
     ready: Callable[[], None] | None = None,
     wait_for_onboard_s: float = 0.0,
+    gcs: tuple[str, int] | None = None,
 ) -> ServeResult:
-    """Run the emulator for the scenario's duration, or until ``stop`` is set.
+    """Run the emulator for the scenario's duration, or until ``stop`` is set. With ``gcs``
+    (host, port), boat i's flight controller also talks MAVLink over UDP to a ground station at
+    port + i (boat 1 at port), routing between the ground station and the companion as Rover
+    does; the ground station sees simulated time (at speed factor k, k times as fast).
 
     ``ready`` is called once every link exists and the clock file shows t = 0, just before
     simulated time starts. The clock is marked finished and the links removed on every exit.
@@ -201,7 +216,7 @@ def serve(
     followers = [AckFollower(ack_path_for(clock_path, b)) for b in cfg.boats]
     try:
         for index, boat_id in enumerate(cfg.boats):
-            boats.append(_BoatPort(boat_id, index, resolved, link_dir, out_dir, frame))
+            boats.append(_BoatPort(boat_id, index, resolved, link_dir, out_dir, frame, gcs))
         clock.publish(0.0)
         Vx, Vy = cfg.current.velocity(0.0)
         for b in boats:
@@ -303,6 +318,16 @@ def serve(
     }
     (out_dir / "serve.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     return result
+
+
+def parse_gcs(text: str) -> tuple[str, int]:
+    """`udpout:HOST:PORT` (a ground station listening there, as SITL's `--serial1 udpclient:`)
+    as (host, port); ValueError with the reason otherwise."""
+    kind, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind != "udpout" or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"{text!r} is not udpout:HOST:PORT")
+    return host, int(port)
 
 
 def with_speed(resolved: ResolvedScenario, speed_factor: float) -> ResolvedScenario:

@@ -201,5 +201,8 @@ def ship_file_for(
     for key, value in (r.raw.get("onboard") or {}).items():
         if key == "fleet":
             continue  # merged into the fleet section by the caller
+        if key in ("path", "fence") and isinstance(value, dict) and value.get("source") == "fc":
+            ship[key] = value  # from the flight controller: the scenario's own is not given
+            continue
         ship[key] = value if not isinstance(value, dict) else {**ship.get(key, {}), **value}
     return ship

@@ -19,10 +19,11 @@ from pymavlink import mavutil
 
 from hil.metrics import compute_metrics
 from hil.rig import rig_main, run_variant
-from hil.scenario import ResolvedScenario, resolve
+from hil.scenario import ResolvedScenario, load_scenario, resolve, resolve_mapping
 from hil.scoring import load_truth, trace_from_truth
 from hil.serve import with_speed
 from hil.sim import run as sim_run
+from onboard.core.schema import deep_merge
 
 ROOT = Path(__file__).resolve().parents[1]
 HIL_STRAIGHT = ROOT / "config" / "scenarios" / "hil-straight.yaml"
@@ -229,3 +230,29 @@ def test_fault_onboard_killed_emulator_neutralises(
     assert np.all(truth["throttle"][after] == 0.0) and np.all(truth["steering"][after] == 0.0)
     assert np.all(truth["override_active"][after] == 0)
     json.dumps(doc, default=str)  # the record of the run stays serialisable
+
+
+def test_armed_late_the_boat_waits_neutral_then_settles_as_fast(
+    tmp_path: Path, noisy: tuple[ResolvedScenario, Path, dict[str, Any]]
+) -> None:
+    """Rover boots disarmed: with the bench operator arming at 30 s, usv-onboard holds neutral
+    (the arm passes the stick check at once), believes the boat is not driven, and once armed
+    settles on the path as fast as a boat armed from the start."""
+    arm_at_s = 30.0
+    base, variants = load_scenario(HIL_STRAIGHT)
+    merged = deep_merge(
+        deep_merge(base, variants["noisy"]),
+        {"duration_s": arm_at_s + 150.0, "hil": {"emulator": {"arm_at_s": arm_at_s}}},
+    )
+    r = with_speed(resolve_mapping(HIL_STRAIGHT, "armed-late", merged, is_variant=False), RIG_SPEED)
+    doc = run_variant(r, tmp_path, progress=None)
+    truth = load_truth(tmp_path / "truth_usv1.csv")
+    disarmed = truth["armed"] == 0
+    assert truth["t_s"][disarmed][-1] == pytest.approx(arm_at_s, abs=0.1)  # armed on the first try
+    assert np.all(truth["servo1_us"][disarmed] == 1500) and np.all(
+        truth["servo3_us"][disarmed] == 1500
+    )
+    assert doc["boats"]["usv1"]["settle_time_s"] is not None
+    settle_after_arm = doc["boats"]["usv1"]["settle_time_s"] - arm_at_s
+    armed_from_start = noisy[2]["boats"]["usv1"]["settle_time_s"]
+    assert settle_after_arm <= 1.1 * armed_from_start, (settle_after_arm, armed_from_start)

@@ -118,7 +118,9 @@ def _records(run_dir: Path, r: ResolvedScenario, t: FloatArray) -> None:
     _tlog(run_dir / "mavlink.tlog", t)
 
 
-def _fake_run_variant(r: ResolvedScenario, out_dir: Path, progress: Any = None) -> dict[str, Any]:
+def _fake_run_variant(
+    r: ResolvedScenario, out_dir: Path, progress: Any = None, gcs: str | None = None
+) -> dict[str, Any]:
     """What `run_variant` leaves and returns, without processes."""
     out_dir.mkdir(parents=True, exist_ok=True)
     t = np.arange(0.0, DURATION_S, DT_S)
