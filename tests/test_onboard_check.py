@@ -145,3 +145,18 @@ def test_every_shipped_ship_file_follows_the_documented_failsafe_reasoning(ship:
     assert cfg.failsafe.gnss_timeout_s == 3.0
     assert cfg.failsafe.gnss_timeout_s <= cfg.estimator.max_fix_age_s
     assert cfg.link.heartbeat_timeout_s >= 10.0
+
+
+def test_the_check_explains_a_path_and_fence_from_the_flight_controller(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def from_fc(data: dict[str, Any]) -> None:
+        data["path"] = {"source": "fc"}
+        data["fence"] = {"source": "fc", "margin_m": 15}
+
+    code, summary, _ = _check(capsys, "--config", str(_ship(tmp_path, from_fc)))
+    assert code == 0
+    path = next(line for line in summary if line.startswith("path "))
+    assert "flight controller's mission (legs" in path and "waits in starting, neutral" in path
+    fence = next(line for line in summary if line.startswith("fence "))
+    assert "flight controller's fence, margin 15 m" in fence

@@ -12,6 +12,7 @@ import threading
 import yaml
 
 from onboard.app.config import ResolvedShip, load_ship
+from onboard.core.path import Path as Track
 from onboard.core.path import build_path
 from onboard.core.schema import ConfigError, to_plain
 from onboard.core.vessel import VesselModel
@@ -38,8 +39,7 @@ def check_report(
         f"vessel      {ship.vessel.name}: eps {vessel.eps_m:+.4f} m, g_r {vessel.g_r:.5f}",
         "thrust lag  " + _thrust_lags(ship),
         f"datum       {ship.datum.lat0_deg:.7f} N {ship.datum.lon0_deg:.7f} E",
-        f"path        {len(ship.path.waypoints)} waypoints, {path.arc_length(path.w_end):.1f} m, "
-        f"min radius {path.min_radius_m:.1f} m",
+        "path        " + _path_line(ship, path),
         f"mission     u_d {u_d:.2f} m/s",
         *_fleet_lines(ship),
         f"thrusters   {cfg.thrusters.kind}: T_u in [{-(lim.max_reverse_surge_force_n or 0):.1f}, "
@@ -86,8 +86,28 @@ def _thrust_lags(ship: ResolvedShip) -> str:
     return f"vessel file {vessel_s:.3f} s; {ext}; {est}"
 
 
+def _path_line(ship: ResolvedShip, path: Track) -> str:
+    cfg = ship.config.path
+    if cfg is not None and cfg.source == "fc":
+        kind = "legs" if cfg.kind == "auto" else cfg.kind
+        return (
+            f"from the flight controller's mission ({kind}, turn radius {cfg.turn_radius_m:g} m): "
+            "downloaded at start and on every change; until a valid one arrives the boat waits "
+            "in starting, neutral (docs/ground-station.md)"
+        )
+    return (
+        f"{len(ship.path.waypoints)} waypoints, {path.arc_length(path.w_end):.1f} m, "
+        f"min radius {path.min_radius_m:.1f} m"
+    )
+
+
 def _fence_line(ship: ResolvedShip) -> str:
     fence, area = ship.fence, ship.fence_area
+    if fence.source == "fc":
+        return (
+            f"from the flight controller's fence, margin {fence.margin_m:g} m, on a breach "
+            f"{fence.action}; checked against the boat and its path when it arrives"
+        )
     if area is None:
         return "none"
     zones = f"{len(area.inclusions)} inclusion, {len(area.exclusions)} exclusion zone(s)"
