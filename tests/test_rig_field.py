@@ -4,8 +4,10 @@
 estimator, the 3.7 m/s south-easterly, on the rig's clock at the scenarios' 4x. Every figure
 comes from the emulator's truth; the fence layer announcements are the boats' own STATUSTEXT.
 
-CI runs `paper-field-fence` with one seed (about 3 minutes). `-m full` adds `paper-field`
-`recommended` against the issue's thresholds and `paper-field-fence` over ten seeds.
+These are the `full` runs (`python -m pytest -m full tests/test_rig_field.py`): `paper-field-fence`
+with one seed (about 3 minutes) and over ten seeds, and `paper-field` `recommended` against the
+issue's thresholds. The default set holds the same fence behaviour in process
+(tests/test_fence.py, `test_paper_field_in_process_forms_up_inside_the_fence`).
 """
 
 from __future__ import annotations
@@ -78,6 +80,7 @@ def _check_fence_holds(out: Path, doc: dict[str, Any]) -> None:
         assert entries == {"margin": 1}, (boat, entries)
 
 
+@pytest.mark.full
 def test_paper_field_fence_stops_every_boat_inside(tmp_path: Path) -> None:
     doc = run_variant(_fence_scenario(None), tmp_path, progress=None)
     _check_fence_holds(tmp_path, doc)
