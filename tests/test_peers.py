@@ -463,6 +463,37 @@ def test_loopback_samples_liveliness_and_leave(boats: list[Boat]) -> None:
     assert a.link.peers_connected() == 0
 
 
+def test_a_mission_document_and_its_answer_cross_the_link(boats: list[Boat]) -> None:
+    """The fleet mission key and the answer keys (onboard.core.fleet_mission), over Zenoh."""
+    pa, pb = free_port(), free_port()
+    a = Boat("usv1", pa)
+    b = Boat("usv2", pb, connect=(endpoint(pa),))
+    boats += [a, b]
+    a.link.open()
+    b.link.open()
+    assert run_until(lambda: "usv2" in a.table.live_neighbours(time.time()), boats, 10.0)
+    got_doc: list[bytes | None] = []
+    got_ack: list[tuple[str | None, bytes | None]] = []
+
+    def heard() -> bool:
+        got_doc.extend(b.link.take().missions)
+        got_ack.extend(a.link.take().mission_acks)
+        if not got_doc:
+            a.link.publish_mission(b'{"v": 1, "doc": "mission"}')
+        elif not got_ack:
+            b.link.publish_mission_ack(b'{"v": 1, "ack": true}')
+        return bool(got_doc) and bool(got_ack)
+
+    deadline = time.monotonic() + 10.0
+    while not heard():
+        assert time.monotonic() < deadline, (a.link.counters, b.link.counters)
+        time.sleep(0.05)
+    assert got_doc[0] == b'{"v": 1, "doc": "mission"}'
+    assert got_ack[0] == ("usv2", b'{"v": 1, "ack": true}')  # the answer names its boat by key
+    assert a.link.counters["published-mission"] >= 1
+    assert b.link.counters["published-mission-ack"] >= 1
+
+
 CHILD = """
 import signal, sys, time
 from onboard.core.schema import ConfigError, build

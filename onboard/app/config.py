@@ -165,9 +165,18 @@ class FleetConfig:
     fence: FenceConfig = field(default_factory=FenceConfig)  # every boat's, unless its own
     # Inter-vessel collision avoidance (docs/separation.md): on unless `enabled: false`.
     separation: SeparationConfig = field(default_factory=SeparationConfig)
+    # The boat whose flight controller's mission becomes the formation's path (docs/fleet.md),
+    # and how far ahead of its arrival every boat switches to it.
+    mission_master: str | None = None
+    mission_lead_s: float = num(default=5.0, min=1.0, max=600.0, unit="s")
 
     def __post_init__(self) -> None:
         _check_name("fleet_id", self.fleet_id)
+        if self.mission_master is not None and self.formation is None:
+            raise ValueError("mission_master: only a formation has a fleet path to set")
+        slots = self.formation.slots if self.formation is not None else {}
+        if self.mission_master is not None and self.mission_master not in slots:
+            raise ValueError(f"mission_master: {self.mission_master!r} has no slot")
         if self.formation is None:
             if self.path is not None:
                 raise ValueError("path: a fleet without a formation has no reference path")
@@ -460,6 +469,9 @@ def tick_setup(ship: ResolvedShip) -> TickSetup:
     cfg = ship.config
     fleet = ship.fleet
     from_fc = cfg.path is not None and cfg.path.source == "fc"
+    path_cfg = (
+        cfg.path if cfg.path is not None else fleet.config.path if fleet is not None else None
+    )
     return TickSetup(
         boat_id=cfg.boat_id,
         vessel=ship.vessel,
@@ -490,8 +502,16 @@ def tick_setup(ship: ResolvedShip) -> TickSetup:
             -ship.lateral_offset_m,  # the same side of the reference, travelled backwards
         ),
         path_source="fc" if from_fc else "file",
+        fleet_id=fleet.config.fleet_id if fleet is not None else "",
+        slots=(
+            {b: fleet.config.formation.slot(b) for b in fleet.config.formation.slots}
+            if fleet is not None and fleet.config.formation is not None
+            else {}
+        ),
+        mission_master=fleet.config.mission_master if fleet is not None else None,
+        mission_lead_s=fleet.config.mission_lead_s if fleet is not None else 5.0,
         fence_source=ship.fence.source,
-        path_kind=cfg.path.kind if cfg.path is not None else "auto",
-        path_turn_radius_m=cfg.path.turn_radius_m if cfg.path is not None else 10.0,
+        path_kind=path_cfg.kind if path_cfg is not None else "auto",
+        path_turn_radius_m=path_cfg.turn_radius_m if path_cfg is not None else 10.0,
         lateral_offset_m=ship.lateral_offset_m,
     )

@@ -152,6 +152,10 @@ class Onboard:
             self.link.send_named_float(name, value, result.time_boot_ms)
         if result.fleet_sample is not None and self.fleet is not None:
             self.fleet.link.publish(result.fleet_sample)
+        if result.fleet_mission is not None and self.fleet is not None:
+            self.fleet.link.publish_mission(result.fleet_mission)
+        if result.mission_ack is not None and self.fleet is not None:
+            self.fleet.link.publish_mission_ack(result.mission_ack)
         if result.record is not None and self.recorder is not None:
             self.recorder.row(list(result.record))
 
@@ -199,7 +203,8 @@ def plan_types(ship: ResolvedShip) -> tuple[int, ...]:
     """MAV_MISSION_TYPE_* the link keeps in sync with the FC: the mission when the path is
     the FC's, the fence when its zones are (docs/ground-station.md)."""
     path = ship.config.path
-    types = (MISSION,) if path is not None and path.source == "fc" else ()
+    master = ship.fleet is not None and ship.fleet.config.mission_master == ship.config.boat_id
+    types = (MISSION,) if master or (path is not None and path.source == "fc") else ()
     if ship.fence.source == "fc":
         types += (FENCE,)
     return types

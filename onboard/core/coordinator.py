@@ -89,6 +89,12 @@ class Coordinator:
         # Age of each neighbour's sample at the moment the law uses it [fleet s] (bench/).
         self.peer_ages_s: list[float] = []
 
+    def set_reference(self, reference: Path) -> None:
+        """A new reference path (a fleet mission): progress is measured on it from now on."""
+        self.reference = reference
+        self._w_ref = None
+        self._last = None
+
     def progress(self, nav: NavState) -> AlongTrack:
         """s and s_dot of this boat; the tick's update and its published sample share one
         projection (the same navigation state is not projected twice)."""

@@ -31,6 +31,9 @@ class PeerInbox:
 
     states: tuple[tuple[str | None, bytes | None], ...] = ()
     alive: tuple[tuple[str, bool], ...] = ()
+    # Fleet mission documents (onboard.core.fleet_mission) and each boat's answer, as received.
+    missions: tuple[bytes | None, ...] = ()
+    mission_acks: tuple[tuple[str | None, bytes | None], ...] = ()
 
 
 @dataclass

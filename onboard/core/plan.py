@@ -49,7 +49,7 @@ class MissionPlan:
     """A validated mission: the path this boat follows, its reverse (for a return), where each
     waypoint lies on the path (path parameter) and the mission's speed changes."""
 
-    mission: FcMission
+    mission: FcMission | None  # None: a fleet mission (its speed is the document's)
     path: Path
     return_path: Path
     waypoint_w: tuple[float, ...]
@@ -64,12 +64,15 @@ class MissionPlan:
 
     def speed_at(self, w: float, default_mps: float) -> float:
         """u_d at path parameter w: the last DO_CHANGE_SPEED passed, else the default."""
+        if self.mission is None:
+            return default_mps
         return self.mission.speed_after(self.waypoints_passed(w), default_mps)
 
 
-def _outside(area: AllowedArea, path: Path) -> tuple[float, float] | None:
+def path_outside(area: AllowedArea, path: Path) -> bool:
+    """Whether a path leaves the allowed area anywhere (sampled as at load)."""
     xs, ys = path.sample(_FENCE_CHECK_SAMPLES)
-    return path_leaves_area(area, list(zip(xs.tolist(), ys.tolist(), strict=True)))
+    return path_leaves_area(area, list(zip(xs.tolist(), ys.tolist(), strict=True))) is not None
 
 
 def mission_plan(
@@ -90,7 +93,7 @@ def mission_plan(
     except ValueError as exc:
         raise PlanRefusedError(one_line(exc)) from exc
     path = slot_path(reference, lateral_offset_m)
-    if area is not None and _outside(area, path) is not None:
+    if area is not None and path_outside(area, path):
         raise PlanRefusedError("mission: path leaves the fence")
     back = dataclasses.replace(spec, waypoints=spec.waypoints[::-1])
     return_path = slot_path(build_path(back), -lateral_offset_m)
@@ -117,6 +120,6 @@ def fence_area(
         margin = area.signed_distance(*position)
         if margin < 0.0:
             raise PlanRefusedError(f"fence: boat {-margin:.0f} m outside it")
-    if path is not None and cfg.path_outside == "refuse" and _outside(area, path) is not None:
+    if path is not None and cfg.path_outside == "refuse" and path_outside(area, path):
         raise PlanRefusedError("fence: the boat's path leaves it")
     return area

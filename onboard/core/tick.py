@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -31,6 +31,7 @@ from onboard.core.estimator import (
     HeadingSample,
     StateEstimator,
 )
+from onboard.core.fc_mission import mission_from_items, one_line
 from onboard.core.fence import (
     LAYER_RANK,
     AllowedArea,
@@ -40,6 +41,17 @@ from onboard.core.fence import (
     FenceState,
     fence_input,
 )
+from onboard.core.fleet_mission import (
+    FleetMission,
+    FleetPlan,
+    MissionAck,
+    decode_ack,
+    decode_mission,
+    encode_ack,
+    encode_mission,
+    fleet_plan,
+)
+from onboard.core.formation import Slot
 from onboard.core.geo import LocalFrame
 from onboard.core.operator import (
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
@@ -104,6 +116,8 @@ WAITING_REPORT_INTERVAL_S = 5.0
 # A fence give-up is repeated this often, at the highest severity, until someone comes.
 GIVE_UP_ALARM_INTERVAL_S = 10.0
 HEARTBEAT_INTERVAL_S = 1.0
+# The mission master republishes the fleet's mission this often (fleet time), for late joiners.
+FLEET_MISSION_REPUBLISH_S = 2.0
 # MAV_STATE (MAVLink common.xml) and our HEARTBEAT's custom_mode flags (docs/ground-station.md).
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
@@ -162,6 +176,12 @@ class TickSetup:
     fence_source: Literal["file", "fc"] = "file"
     path_kind: Literal["auto", "line", "spline", "legs"] = "auto"
     path_turn_radius_m: float = 10.0
+    # A fleet: its id, every slot (for checking a fleet mission), the boat whose FC mission is
+    # the fleet's path (docs/fleet.md), and how far ahead of now that boat sets the switch.
+    fleet_id: str = ""
+    slots: Mapping[str, Slot] = field(default_factory=dict)
+    mission_master: str | None = None
+    mission_lead_s: float = 5.0
     lateral_offset_m: float = 0.0  # this boat's slot offset of the reference path
 
 
@@ -208,6 +228,8 @@ class TickResult:
     mission_reload: bool = False  # download the FC's mission again
     # Our HEARTBEAT's (custom_mode, MAV_STATE): docs/ground-station.md.
     heartbeat_state: tuple[int, int] = (0, MAV_STATE_ACTIVE)
+    fleet_mission: bytes | None = None  # the fleet mission document to publish (the master)
+    mission_ack: bytes | None = None  # this boat's answer to a fleet mission
 
 
 def _nan_none(value: float | None) -> float:
@@ -267,6 +289,8 @@ class _Outbox:
     command_acks: list[CommandAck] = field(default_factory=list)
     mission_reload: bool = False
     heartbeat_state: tuple[int, int] = (0, 4)
+    fleet_mission: bytes | None = None
+    mission_ack: bytes | None = None
 
     def say(self, severity: int, text: str, status: bool = True) -> None:
         """A log line, and the same as STATUSTEXT for any ground station."""
@@ -279,7 +303,7 @@ class _Outbox:
             self.command, self.heartbeat, self.mode_request, tuple(self.statustexts),
             tuple(self.named_values), int(now_s * 1000.0) & 0xFFFFFFFF, self.fleet_sample,
             self.record, tuple(self.log), tuple(self.command_acks), self.mission_reload,
-            self.heartbeat_state,
+            self.heartbeat_state, self.fleet_mission, self.mission_ack,
         )  # fmt: skip
 
 
@@ -330,6 +354,15 @@ class OnboardCore:
         self.fence_area = setup.fence_area
         self.return_path = setup.return_path
         self.plan: MissionPlan | None = None  # the FC's mission in force (path source fc)
+        # Fleet missions: the newest id seen, the one waiting for its fleet time, the one in
+        # force (and when it took over), the master's own (republished), the answers heard.
+        self.fleet_mission_seen = -1
+        self.fleet_pending: FleetPlan | None = None
+        self.fleet_mission: FleetMission | None = None
+        self.fleet_switch_fleet_s: float | None = None
+        self._my_fleet_mission: FleetMission | None = None
+        self.mission_acks: dict[tuple[int, str], MissionAck] = {}
+        self.fleet_mission_rejections: dict[str, int] = {}
         self.fc_outputs_neutral_ticks = 0  # ticks we commanded thrust the FC did not apply
 
     # ---- the tick ----------------------------------------------------------------------------
@@ -340,11 +373,20 @@ class OnboardCore:
         self._ingest(inp, out)
         nav = self.estimator.nav()  # once per tick: everything below uses this state
         for update in inp.plan_updates:
-            self._take_plan(update, nav, out)
+            self._take_plan(update, nav, t_fleet_s, out)
+        if inp.peers is not None:
+            self._hear_fleet_missions(inp.peers, out)
+        self._switch_fleet_mission(t_fleet_s, nav, out)
         self._operate(inp.operator_commands, nav, out)
         u_mission = self.setup.mission_speed_at(t_fleet_s)
         if self.plan is not None:
             u_mission = self.plan.speed_at(self.autopilot.w, u_mission)
+        if self.fleet_mission is not None and self.fleet_mission.speed_mps is not None:
+            u_mission = self.fleet_mission.speed_mps
+        if self._my_fleet_mission is not None and self.schedule.due(
+            "fleet-mission", t_fleet_s, FLEET_MISSION_REPUBLISH_S
+        ):
+            out.fleet_mission = encode_mission(self._my_fleet_mission)
         if self.operator.speed_mps is not None:
             u_mission = self.operator.speed_mps
         if self.fence is not None and nav is not None:
@@ -473,7 +515,95 @@ class OnboardCore:
             if verdict.rejoin_path and nav is not None and self.supervisor.engaged:
                 self.autopilot.reset(nav)
 
-    def _take_plan(self, update: PlanUpdate, nav: NavState | None, out: _Outbox) -> None:
+    # ---- the fleet's mission ------------------------------------------------------------------
+
+    def _master_publishes(self, update: PlanUpdate, t_fleet_s: float, out: _Outbox) -> None:
+        """The mission master's FC mission as the fleet's next mission: checked for every
+        slot, published, and offered to this boat like any other (docs/fleet.md)."""
+        setup = self.setup
+        try:
+            fc = mission_from_items(update.items or ())
+            prev = self._my_fleet_mission
+            doc = FleetMission(
+                setup.fleet_id, setup.boat_id, 0 if prev is None else prev.mission_id + 1,
+                t_fleet_s + setup.mission_lead_s, fc.geodetic_waypoints, setup.path_kind,
+                setup.path_turn_radius_m, fc.speed_after(-1, math.nan),
+            )  # fmt: skip
+            if doc.speed_mps is not None and not math.isfinite(doc.speed_mps):
+                doc = dataclasses.replace(doc, speed_mps=None)
+            fleet_plan(doc, setup.frame, setup.slots, setup.boat_id, self.fence_area)
+        except (PlanRefusedError, ValueError) as exc:
+            # The fleet keeps the path it follows (the fleet file's, or the last mission).
+            out.say(SEVERITY_WARNING, f"{one_line(exc)}; old one kept")
+            return
+        self._my_fleet_mission = doc
+        out.fleet_mission = encode_mission(doc)
+        n = len(doc.waypoints)
+        out.say(SEVERITY_NOTICE, f"fleet mission {doc.mission_id}: {n} waypoints, sent")
+        self._offer_fleet_mission(doc, out)
+
+    def _hear_fleet_missions(self, peers: PeerInbox, out: _Outbox) -> None:
+        for payload in peers.missions:
+            doc = decode_mission(payload)
+            if isinstance(doc, str):
+                self._reject_fleet_mission(f"malformed ({doc})")
+                continue
+            self._offer_fleet_mission(doc, out)
+        for boat, payload in peers.mission_acks:
+            ack = decode_ack(payload)
+            if ack is not None and ack.boat == boat and ack.fleet_id == self.setup.fleet_id:
+                self.mission_acks[(ack.mission_id, ack.boat)] = ack
+
+    def _reject_fleet_mission(self, reason: str) -> None:
+        self.fleet_mission_rejections[reason] = self.fleet_mission_rejections.get(reason, 0) + 1
+
+    def _offer_fleet_mission(self, doc: FleetMission, out: _Outbox) -> None:
+        """A document: ignored unless it is the mission master's and new; then checked with
+        this boat's rules, answered, and scheduled for its fleet time."""
+        setup = self.setup
+        if doc.fleet_id != setup.fleet_id or setup.mission_master is None:
+            self._reject_fleet_mission("not for this fleet")
+            return
+        if doc.origin != setup.mission_master:
+            self._reject_fleet_mission(f"from {doc.origin}, not the mission master")
+            return
+        if doc.mission_id <= self.fleet_mission_seen:
+            return  # a republication (or an older one)
+        self.fleet_mission_seen = doc.mission_id
+        try:
+            plan = fleet_plan(doc, setup.frame, setup.slots, setup.boat_id, self.fence_area)
+        except PlanRefusedError as exc:
+            out.mission_ack = encode_ack(
+                MissionAck(setup.fleet_id, setup.boat_id, doc.mission_id, False, str(exc))
+            )
+            out.say(SEVERITY_WARNING, f"{exc}; old one kept")
+            return
+        self.fleet_pending = plan
+        out.mission_ack = encode_ack(
+            MissionAck(setup.fleet_id, setup.boat_id, doc.mission_id, True)
+        )
+
+    def _switch_fleet_mission(self, t_fleet_s: float, nav: NavState | None, out: _Outbox) -> None:
+        pending = self.fleet_pending
+        if pending is None or t_fleet_s < pending.mission.valid_from_fleet_s:
+            return
+        self.fleet_pending = None
+        self.fleet_mission = pending.mission
+        self.fleet_switch_fleet_s = t_fleet_s
+        self.autopilot.path = pending.own.path
+        self.return_path = pending.own.return_path
+        self.operator.new_mission()
+        if self.coordinator is not None:
+            self.coordinator.set_reference(pending.reference)
+        if nav is not None and self.supervisor.engaged:
+            self.autopilot.reset(nav)
+        late = t_fleet_s - pending.mission.valid_from_fleet_s
+        when = f" ({late:.1f} s late)" if late > 0.5 else ""
+        out.say(SEVERITY_NOTICE, f"fleet mission {pending.mission.mission_id} in force{when}")
+
+    def _take_plan(
+        self, update: PlanUpdate, nav: NavState | None, t_fleet_s: float, out: _Outbox
+    ) -> None:
         """A mission or fence from the FC: validated as a ship file's, switched to at once if
         valid (the guidance joins a new path from wherever the boat is), refused with the reason
         and the old one kept if not."""
@@ -482,6 +612,10 @@ class OnboardCore:
             out.say(SEVERITY_WARNING, update.reason or f"{update.kind}: download failed")
             return
         kept = "; old one kept"
+        if update.kind == "mission" and setup.mission_master == setup.boat_id:
+            if update.items and any(item.seq != 0 for item in update.items):
+                self._master_publishes(update, t_fleet_s, out)
+            return
         try:
             if update.kind == "mission":
                 if not update.items or all(item.seq == 0 for item in update.items):
@@ -497,7 +631,7 @@ class OnboardCore:
                 self.operator.new_mission()
                 if nav is not None and self.supervisor.engaged:
                     self.autopilot.reset(nav)
-                n = len(plan.mission.geodetic_waypoints)
+                n = len(plan.waypoint_w)
                 out.say(SEVERITY_NOTICE, f"mission: {n} waypoints from the FC")
             else:
                 if not update.items:

@@ -9,6 +9,8 @@ Key layout (`prefix` = `ZenohConfig.key_prefix`, default "usv"):
 
     {prefix}/{fleet}/{boat}/state   put: one peer_codec payload per publish period
     {prefix}/{fleet}/{boat}/alive   liveliness token, held while the boat's session is up
+    {prefix}/{fleet}/mission        put: the fleet's mission document (the mission master)
+    {prefix}/{fleet}/{boat}/mission-ack   put: that boat's answer to a mission document
 
 A boat subscribes to `{prefix}/{fleet}/*/state` (remote origin only: its own puts are not looped
 back) and to the liveliness of `{prefix}/{fleet}/*/alive` with history, so tokens that existed
@@ -76,6 +78,14 @@ def new_boot_epoch() -> int:
 
 def state_key(prefix: str, fleet: str, boat: str) -> str:
     return f"{prefix}/{fleet}/{boat}/state"
+
+
+def mission_key(prefix: str, fleet: str) -> str:
+    return f"{prefix}/{fleet}/mission"
+
+
+def mission_ack_key(prefix: str, fleet: str, boat: str) -> str:
+    return f"{prefix}/{fleet}/{boat}/mission-ack"
 
 
 def alive_key(prefix: str, fleet: str, boat: str) -> str:
@@ -176,6 +186,9 @@ class FleetLink:
         # Written by Zenoh's threads (deque.append is atomic), read by the loop thread only.
         self._rx: collections.deque[tuple[str, bytes | None]] = collections.deque(maxlen=queue_len)
         self._rx_alive: collections.deque[tuple[str, bool]] = collections.deque(maxlen=queue_len)
+        # Mission documents and answers: rare, small; a flood of them loses the oldest.
+        self._rx_missions: collections.deque[bytes | None] = collections.deque(maxlen=16)
+        self._rx_acks: collections.deque[tuple[str, bytes | None]] = collections.deque(maxlen=64)
         self._overflow_lock = threading.Lock()
         self._overflow = 0
         self._session: zenoh.Session | None = None
@@ -214,6 +227,18 @@ class FleetLink:
                 )
             )
             self._entities.append(liveliness.declare_token(self.alive_key))
+            self._entities.append(
+                session.declare_subscriber(
+                    mission_key(prefix, fleet), self._on_mission,
+                    allowed_origin=zenoh.Locality.REMOTE,
+                )
+            )  # fmt: skip
+            self._entities.append(
+                session.declare_subscriber(
+                    mission_ack_key(prefix, fleet, "*"), self._on_mission_ack,
+                    allowed_origin=zenoh.Locality.REMOTE,
+                )
+            )  # fmt: skip
         except BaseException:
             self.close()
             raise
@@ -260,6 +285,15 @@ class FleetLink:
             self._push_overflow()
         self._rx.append((str(sample.key_expr), data))
 
+    def _on_mission(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload
+        self._rx_missions.append(payload.to_bytes() if len(payload) <= 16_384 else None)
+
+    def _on_mission_ack(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload
+        data = payload.to_bytes() if len(payload) <= 1024 else None
+        self._rx_acks.append((str(sample.key_expr), data))
+
     def _on_alive(self, sample: zenoh.Sample) -> None:
         import zenoh
 
@@ -303,7 +337,13 @@ class FleetLink:
             overflow, self._overflow = self._overflow, 0
         if overflow:
             self.counters["queue-overflow"] += overflow
-        return PeerInbox(tuple(states), tuple(alive))
+        missions = tuple(self._rx_missions.popleft() for _ in range(len(self._rx_missions)))
+        acks = []
+        for _ in range(len(self._rx_acks)):
+            key, payload = self._rx_acks.popleft()
+            acks.append((self._boat_of(key, "/mission-ack"), payload))
+        self.counters["rx-mission"] += len(missions)
+        return PeerInbox(tuple(states), tuple(alive), missions, tuple(acks))
 
     def drain(self, now_fleet_s: float) -> int:
         """Validate everything queued since the last call into the table; returns how many."""
@@ -331,6 +371,25 @@ class FleetLink:
             return
         self._last_publish_t_fleet_s = sample.t_fleet_s
         self.counters["published"] += 1
+
+    def _put(self, key: str, payload: bytes, what: str) -> None:
+        if self._session is None:
+            raise RuntimeError(f"FleetLink.publish_{what}: not open")
+        try:
+            self._session.put(key, payload)
+        except Exception:
+            self.counters[f"publish-{what}-error"] += 1
+            return
+        self.counters[f"published-{what}"] += 1
+
+    def publish_mission(self, payload: bytes) -> None:
+        """The fleet's mission document (onboard.core.fleet_mission), from the mission master."""
+        self._put(mission_key(self.cfg.key_prefix, self.table.fleet_id), payload, "mission")
+
+    def publish_mission_ack(self, payload: bytes) -> None:
+        """This boat's answer to a mission document."""
+        key = mission_ack_key(self.cfg.key_prefix, self.table.fleet_id, self.table.self_id)
+        self._put(key, payload, "mission-ack")
 
     def peers_connected(self) -> int:
         """Zenoh nodes (peers and routers) this session has a transport to right now."""

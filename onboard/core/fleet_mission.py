@@ -1,0 +1,197 @@
+"""The fleet's mission document: a new reference path for every boat of a formation, switched to
+at the same fleet time (docs/fleet.md, "A new mission for the fleet").
+
+The boat named `mission_master` in the fleet file reads its flight controller's mission, checks
+it as the fleet's path (every slot's offset feasible, every slot's path inside the fence) and
+publishes this document; every boat (the master too) checks it again with its own slot, answers
+accepted or rejected with the reason, and switches at `valid_from_fleet_s`, so the formation
+stays coherent. The master republishes the current document, so a boat that missed it (a lossy
+radio, a late start) learns it; a boat that gets it after `valid_from_fleet_s` switches at once.
+
+Wire format (version 1), UTF-8 JSON of at most MAX_DOCUMENT_BYTES, on
+`{prefix}/{fleet}/mission`::
+
+    {"v": 1, "fleet": str, "origin": str, "id": int, "valid_from": float,
+     "waypoints": [[lat_deg, lon_deg], ...], "kind": "legs"|"spline"|"line"|"auto",
+     "turn_radius_m": float, "speed_mps": float | null}
+
+and the answer of each boat, on `{prefix}/{fleet}/{boat}/mission-ack`::
+
+    {"v": 1, "fleet": str, "boat": str, "id": int, "accepted": bool, "reason": str}
+
+Pure: bytes in, a document or a one-line reason out; no clock, no I/O.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from onboard.core.fence import AllowedArea
+from onboard.core.formation import Slot, check_offsets_feasible
+from onboard.core.geo import LocalFrame
+from onboard.core.path import Path, PathSpec, build_path, slot_path
+from onboard.core.peer_codec import is_valid_id
+from onboard.core.plan import MissionPlan, PlanRefusedError, path_outside
+
+DOCUMENT_VERSION = 1
+MAX_DOCUMENT_BYTES = 16_384
+MAX_WAYPOINTS = 200
+PathKind = Literal["auto", "line", "spline", "legs"]
+_KINDS = ("auto", "line", "spline", "legs")
+
+
+@dataclass(frozen=True, slots=True)
+class FleetMission:
+    fleet_id: str
+    origin: str  # the boat that published it (the fleet file's mission_master)
+    mission_id: int  # increases with every new mission of this origin
+    valid_from_fleet_s: float  # every boat switches at this fleet time
+    waypoints: tuple[tuple[float, float], ...]  # [lat_deg, lon_deg] of the reference path
+    kind: PathKind
+    turn_radius_m: float
+    speed_mps: float | None  # u_d from the switch on; None: the fleet file's
+
+    def reference_spec(self, frame: LocalFrame) -> PathSpec:
+        points = tuple(frame.to_ned(lat, lon) for lat, lon in self.waypoints)
+        kind = "legs" if self.kind == "auto" else self.kind
+        return PathSpec(points, kind, self.turn_radius_m)
+
+
+@dataclass(frozen=True, slots=True)
+class MissionAck:
+    fleet_id: str
+    boat: str
+    mission_id: int
+    accepted: bool
+    reason: str = ""
+
+
+def encode_mission(m: FleetMission) -> bytes:
+    doc = {
+        "v": DOCUMENT_VERSION, "fleet": m.fleet_id, "origin": m.origin, "id": m.mission_id,
+        "valid_from": m.valid_from_fleet_s, "waypoints": [list(p) for p in m.waypoints],
+        "kind": m.kind, "turn_radius_m": m.turn_radius_m, "speed_mps": m.speed_mps,
+    }  # fmt: skip
+    data = json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
+    if len(data) > MAX_DOCUMENT_BYTES:
+        raise ValueError(f"mission document of {len(data)} bytes > {MAX_DOCUMENT_BYTES}")
+    return data
+
+
+def _finite(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def decode_mission(payload: bytes | None) -> FleetMission | str:
+    """The document, or why it is not one (a one-line reason). Never raises."""
+    if payload is None or len(payload) > MAX_DOCUMENT_BYTES:
+        return "size"
+    try:
+        doc = json.loads(payload.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return "not JSON"
+    if not isinstance(doc, dict):
+        return "not a document"
+    if doc.get("v") != DOCUMENT_VERSION:
+        return f"version {doc.get('v')!r}, not {DOCUMENT_VERSION}"
+    fleet, origin, mission_id = doc.get("fleet"), doc.get("origin"), doc.get("id")
+    if not (isinstance(fleet, str) and is_valid_id(fleet)):
+        return "bad fleet id"
+    if not (isinstance(origin, str) and is_valid_id(origin)):
+        return "bad origin"
+    if not (isinstance(mission_id, int) and not isinstance(mission_id, bool)
+            and 0 <= mission_id < 2**32):  # fmt: skip
+        return "bad mission id"
+    speed = doc.get("speed_mps")
+    if not _finite(doc.get("valid_from")) or not _finite(doc.get("turn_radius_m")):
+        return "bad time or turn radius"
+    if speed is not None and not (_finite(speed) and 0.0 < speed <= 30.0):
+        return "speed outside (0, 30] m/s"
+    kind = doc.get("kind")
+    if kind not in _KINDS:
+        return f"bad path kind {kind!r}"
+    raw = doc.get("waypoints")
+    if not isinstance(raw, list) or not 2 <= len(raw) <= MAX_WAYPOINTS:
+        return f"needs 2 to {MAX_WAYPOINTS} waypoints"
+    points = []
+    for p in raw:
+        if not (isinstance(p, list) and len(p) == 2 and all(_finite(v) for v in p)):
+            return "a waypoint is not [lat, lon]"
+        lat, lon = float(p[0]), float(p[1])
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            return "a waypoint is not a latitude/longitude"
+        points.append((lat, lon))
+    return FleetMission(
+        fleet, origin, mission_id, float(doc["valid_from"]), tuple(points), kind,
+        float(doc["turn_radius_m"]), None if speed is None else float(speed),
+    )  # fmt: skip
+
+
+def encode_ack(a: MissionAck) -> bytes:
+    doc = {"v": DOCUMENT_VERSION, "fleet": a.fleet_id, "boat": a.boat, "id": a.mission_id,
+           "accepted": a.accepted, "reason": a.reason[:200]}  # fmt: skip
+    return json.dumps(doc, separators=(",", ":")).encode()
+
+
+def decode_ack(payload: bytes | None) -> MissionAck | None:
+    """An answer, or None when it is not one. Never raises."""
+    if payload is None or len(payload) > 1024:
+        return None
+    try:
+        d = json.loads(payload.decode("utf-8"))
+        if not isinstance(d, dict) or d.get("v") != DOCUMENT_VERSION:
+            return None
+        ok = (isinstance(d["fleet"], str) and isinstance(d["boat"], str)
+              and isinstance(d["id"], int) and isinstance(d["accepted"], bool)
+              and isinstance(d["reason"], str))  # fmt: skip
+        if not ok:
+            return None
+        return MissionAck(d["fleet"], d["boat"], d["id"], d["accepted"], d["reason"])
+    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, RecursionError):
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class FleetPlan:
+    """A checked fleet mission for one boat: its reference path (the formation's along-track
+    measure) and the boat's own plan (its slot's path)."""
+
+    mission: FleetMission
+    reference: Path
+    own: MissionPlan
+
+
+def fleet_plan(
+    m: FleetMission,
+    frame: LocalFrame,
+    slots: Mapping[str, Slot],
+    boat_id: str,
+    area: AllowedArea | None,
+) -> FleetPlan:
+    """The document checked for this boat as a fleet file's path would be: the path's rules,
+    every slot's offset feasible (so the formation can follow it at all), every slot's path
+    inside the fence; PlanRefusedError with the reason if not."""
+    try:
+        spec = m.reference_spec(frame)
+        reference = build_path(spec)
+    except ValueError as exc:
+        raise PlanRefusedError(f"fleet mission: {exc}") from exc
+    problems = check_offsets_feasible(reference, slots)
+    if problems:
+        raise PlanRefusedError(f"fleet mission: {problems[0]}")
+    if area is not None:
+        for boat, slot in slots.items():
+            if path_outside(area, slot_path(reference, slot.lateral_m)):
+                raise PlanRefusedError(f"fleet mission: {boat}'s path leaves the fence")
+    lateral = slots[boat_id].lateral_m if boat_id in slots else 0.0
+    own_path = slot_path(reference, lateral)
+    back = PathSpec(spec.waypoints[::-1], spec.kind, spec.turn_radius_m)
+    own = MissionPlan(
+        mission=None, path=own_path, return_path=slot_path(build_path(back), -lateral),
+        waypoint_w=(),
+    )  # fmt: skip
+    return FleetPlan(m, reference, own)
