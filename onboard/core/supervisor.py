@@ -150,7 +150,7 @@ class Supervisor:
             self._clear_since_s = None
             if self.mode is Mode.STARTING and cause is not Mode.DISARMED:
                 self.waiting_for = health.reason or cause.value  # not a failsafe: not yet up
-                self.reason = f"waiting for {self.waiting_for}"
+                self.reason = self.waiting_for  # e.g. "no telemetry", "no fix yet"
                 return None
             return self._go(t_s, cause, health.reason or cause.value)
         if self.mode is Mode.ACTIVE:

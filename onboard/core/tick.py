@@ -397,7 +397,7 @@ class OnboardCore:
             "waiting", now_s, WAITING_REPORT_INTERVAL_S
         ):
             waiting = self.supervisor.waiting_for
-            out.log.append(LogLine(SEVERITY_INFO, f"starting: waiting for {waiting}"))
+            out.log.append(LogLine(SEVERITY_INFO, f"starting: {waiting}"))
             out.statustexts.append((SEVERITY_INFO, f"USV starting: {waiting}"))
         if transition is not None:
             self._announce(transition, out)
