@@ -17,7 +17,14 @@ Wire format (version 1), UTF-8 JSON of at most MAX_DOCUMENT_BYTES, on
 
 and the answer of each boat, on `{prefix}/{fleet}/{boat}/mission-ack`::
 
-    {"v": 1, "fleet": str, "boat": str, "id": int, "accepted": bool, "reason": str}
+    {"v": 1, "fleet": str, "boat": str, "id": int, "accepted": bool, "reason": str,
+     "of": "mission" | "command"}
+
+and a fleet command (pause, resume, stop, return) on `{prefix}/{fleet}/command`::
+
+    {"v": 1, "fleet": str, "origin": str, "id": int, "command": str}
+
+answered on the same answer key with the command's id.
 
 Pure: bytes in, a document or a one-line reason out; no clock, no I/O.
 """
@@ -63,11 +70,14 @@ class FleetMission:
 
 @dataclass(frozen=True, slots=True)
 class MissionAck:
+    """A boat's answer to a mission document (`of` "mission") or a fleet command ("command")."""
+
     fleet_id: str
     boat: str
     mission_id: int
     accepted: bool
     reason: str = ""
+    of: Literal["mission", "command"] = "mission"
 
 
 def encode_mission(m: FleetMission) -> bytes:
@@ -131,9 +141,87 @@ def decode_mission(payload: bytes | None) -> FleetMission | str:
     )  # fmt: skip
 
 
+FleetCommandName = Literal["pause", "resume", "stop", "return"]
+_COMMANDS = ("pause", "resume", "stop", "return")
+
+
+@dataclass(frozen=True, slots=True)
+class FleetCommand:
+    """A command for every boat of the fleet, from the base station (docs/fleet.md): `pause`
+    keeps station where each boat comes to rest, `resume` rejoins the path, `stop` holds
+    neutral and puts the FC in HOLD, `return` goes back along the path to its start. Answered
+    on the same answer key as a mission, with the command's id."""
+
+    fleet_id: str
+    origin: str
+    command_id: int
+    command: FleetCommandName
+
+
+def encode_command(c: FleetCommand) -> bytes:
+    doc = {"v": DOCUMENT_VERSION, "fleet": c.fleet_id, "origin": c.origin, "id": c.command_id,
+           "command": c.command}  # fmt: skip
+    return json.dumps(doc, separators=(",", ":")).encode()
+
+
+def decode_command(payload: bytes | None) -> FleetCommand | str:
+    """The command, or why it is not one. Never raises."""
+    if payload is None or len(payload) > 1024:
+        return "size"
+    try:
+        d = json.loads(payload.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return "not JSON"
+    if not isinstance(d, dict) or d.get("v") != DOCUMENT_VERSION:
+        return "not a version 1 command"
+    fleet, origin, cid, cmd = d.get("fleet"), d.get("origin"), d.get("id"), d.get("command")
+    if not (isinstance(fleet, str) and is_valid_id(fleet) and isinstance(origin, str)
+            and is_valid_id(origin)):  # fmt: skip
+        return "bad fleet or origin"
+    if not (isinstance(cid, int) and not isinstance(cid, bool) and 0 <= cid < 2**32):
+        return "bad command id"
+    if cmd not in _COMMANDS:
+        return f"unknown command {cmd!r}"
+    return FleetCommand(fleet, origin, cid, cmd)
+
+
+@dataclass(frozen=True, slots=True)
+class FleetEvent:
+    """One of a boat's STATUSTEXT-level events, for the base station's log, on
+    `{prefix}/{fleet}/{boat}/event`: {"v": 1, "boat", "t": fleet s, "severity", "text"}."""
+
+    boat: str
+    t_fleet_s: float
+    severity: int  # MAV_SEVERITY
+    text: str
+
+
+def encode_event(e: FleetEvent) -> bytes:
+    doc = {"v": DOCUMENT_VERSION, "boat": e.boat, "t": e.t_fleet_s, "severity": e.severity,
+           "text": e.text[:200]}  # fmt: skip
+    return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
+
+
+def decode_event(payload: bytes | None) -> FleetEvent | None:
+    """An event, or None when it is not one. Never raises."""
+    if payload is None or len(payload) > 1024:
+        return None
+    try:
+        d = json.loads(payload.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return None
+    if not (isinstance(d, dict) and d.get("v") == DOCUMENT_VERSION):
+        return None
+    boat, t, sev, text = d.get("boat"), d.get("t"), d.get("severity"), d.get("text")
+    if not (isinstance(boat, str) and is_valid_id(boat) and _finite(t) and isinstance(sev, int)
+            and 0 <= sev <= 7 and isinstance(text, str)):  # fmt: skip
+        return None
+    return FleetEvent(boat, float(t), sev, text)
+
+
 def encode_ack(a: MissionAck) -> bytes:
     doc = {"v": DOCUMENT_VERSION, "fleet": a.fleet_id, "boat": a.boat, "id": a.mission_id,
-           "accepted": a.accepted, "reason": a.reason[:200]}  # fmt: skip
+           "accepted": a.accepted, "reason": a.reason[:200], "of": a.of}  # fmt: skip
     return json.dumps(doc, separators=(",", ":")).encode()
 
 
@@ -145,12 +233,13 @@ def decode_ack(payload: bytes | None) -> MissionAck | None:
         d = json.loads(payload.decode("utf-8"))
         if not isinstance(d, dict) or d.get("v") != DOCUMENT_VERSION:
             return None
+        of = d.get("of", "mission")
         ok = (isinstance(d["fleet"], str) and isinstance(d["boat"], str)
               and isinstance(d["id"], int) and isinstance(d["accepted"], bool)
-              and isinstance(d["reason"], str))  # fmt: skip
+              and isinstance(d["reason"], str) and of in ("mission", "command"))  # fmt: skip
         if not ok:
             return None
-        return MissionAck(d["fleet"], d["boat"], d["id"], d["accepted"], d["reason"])
+        return MissionAck(d["fleet"], d["boat"], d["id"], d["accepted"], d["reason"], of)
     except (UnicodeDecodeError, json.JSONDecodeError, KeyError, RecursionError):
         return None
 
