@@ -216,7 +216,7 @@ def decode_event(payload: bytes | None) -> FleetEvent | None:
     if not (isinstance(boat, str) and is_valid_id(boat) and _finite(t) and isinstance(sev, int)
             and 0 <= sev <= 7 and isinstance(text, str)):  # fmt: skip
         return None
-    return FleetEvent(boat, float(t), sev, text)
+    return FleetEvent(boat, float(d["t"]), sev, text)
 
 
 def encode_ack(a: MissionAck) -> bytes:
