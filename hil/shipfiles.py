@@ -93,7 +93,11 @@ def check_rig_scenario(r: ResolvedScenario) -> None:
 
 
 def _path_plain(spec: PathSpec) -> dict[str, Any]:
-    return {"waypoints": [list(p) for p in spec.waypoints], "kind": spec.kind}
+    return {
+        "waypoints": [list(p) for p in spec.waypoints],
+        "kind": spec.kind,
+        "turn_radius_m": spec.turn_radius_m,
+    }
 
 
 def fleet_file_for(r: ResolvedScenario) -> dict[str, Any]:

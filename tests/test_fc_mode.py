@@ -67,7 +67,7 @@ def test_hold_chosen_by_an_operator_while_engaged_is_respected() -> None:
     assert r.mode_request is None  # still the operator's, until MANUAL is back
     _tick(core, 21.0, ROVER_MODE_MANUAL)
     r = _tick(core, 25.0, ROVER_MODE_HOLD)
-    assert r.mode_request == ROVER_MODE_MANUAL  # MANUAL came back: a later HOLD is a failsafe's
+    assert r.mode_request is None  # MANUAL came back, then HOLD with no failsafe: an operator's
 
 
 def test_hold_right_after_the_fcs_own_failsafe_report_is_taken_back() -> None:
@@ -145,3 +145,26 @@ def test_trim_on_the_fcs_outputs_means_no_thrust_for_the_estimator() -> None:
     fed_current = math.hypot(fed_nav.current_x_mps, fed_nav.current_y_mps)
     blind_current = math.hypot(blind_nav.current_x_mps, blind_nav.current_y_mps)
     assert fed_current < 0.05 < blind_current
+
+
+def test_armed_before_the_first_fix_the_boat_is_still_starting_not_in_a_failsafe() -> None:
+    core = _core()
+    _tick(core, 1.0, ROVER_MODE_MANUAL)
+    r = core.tick(TickInput(2.0, 2.0, True, [(None, StatusText(2.0, 6, "x"))], fc_alive=True,
+                            fc_mode=ROVER_MODE_MANUAL, fc_armed=False))  # fmt: skip
+    assert core.supervisor.mode is Mode.DISARMED
+    r = core.tick(TickInput(3.0, 3.0, True, [(None, StatusText(3.0, 6, "x"))], fc_alive=True,
+                            fc_mode=ROVER_MODE_MANUAL, fc_armed=True))  # fmt: skip
+    assert core.supervisor.mode is Mode.STARTING, core.supervisor.reason
+    assert core.supervisor.reason == "no fix yet"
+    assert "USV starting: no fix yet" in _texts(r)
+
+
+def test_an_operators_hold_while_disarmed_is_respected() -> None:
+    core = _core()
+    for t, mode in ((1.0, ROVER_MODE_MANUAL), (2.0, ROVER_MODE_HOLD), (5.0, ROVER_MODE_HOLD)):
+        r = core.tick(TickInput(t, t, True, [(None, StatusText(t, 6, "x"))], fc_alive=True,
+                                fc_mode=mode, fc_armed=False))  # fmt: skip
+        assert r.mode_request is None  # seen leaving MANUAL, with no failsafe of the FC's own
+    assert core.supervisor.mode is Mode.STARTING  # not yet up: it says what holds it
+    assert core.supervisor.reason == "HOLD, operator has control"

@@ -176,3 +176,45 @@ def test_fc_sources_are_for_a_boat_on_its_own_and_take_no_waypoints(tmp_path: Pa
     bad.write_text(yaml.safe_dump(doc))
     with pytest.raises(ConfigError, match="give no waypoints"):
         load_ship(bad)
+
+
+def test_armed_without_a_mission_the_boat_does_not_engage(tmp_path: Path) -> None:
+    boat = Boat(_ship(tmp_path))
+    boat.run(5.0)
+    assert boat.core.supervisor.mode is Mode.STARTING  # armed (the harness arms) but no mission
+    assert boat.core.supervisor.reason == "refusing to start: no mission on the FC"
+    assert boat.core.last_control is None
+
+
+def test_a_new_mission_after_the_end_of_the_path_starts_the_boat_again(tmp_path: Path) -> None:
+    ship = _ship(tmp_path)
+    frame = _frame(ship)
+    boat = Boat(ship)
+    boat.step(plans=(_mission(frame, [(0.0, -200.0), (0.0, -150.0)]),))  # 50 m: soon done
+    boat.run(60.0)
+    assert boat.core.supervisor.mode is Mode.PATH_COMPLETE
+    r = boat.step(plans=(_mission(frame, [(0.0, -150.0), (0.0, 500.0)]),))
+    assert "USV mission: 2 waypoints from the FC" in _texts(boat, [r])
+    boat.run(70.0)
+    assert boat.core.supervisor.mode is Mode.ACTIVE
+    assert boat.state.y_m > -140.0  # under way on the new path
+
+
+def test_a_file_fence_with_a_path_from_the_fc_loads(tmp_path: Path) -> None:
+    ship = _ship(tmp_path)
+    doc = yaml.safe_load(ship.read_text())
+    lat, lon = 35.7072377, 120.150320
+    doc["fence"] = {
+        "inclusion_polygons": [
+            {
+                "points": [
+                    [lat + 0.01, lon + 0.01],
+                    [lat + 0.01, lon + 0.05],
+                    [lat + 0.02, lon + 0.05],
+                    [lat + 0.02, lon + 0.01],
+                ]
+            }
+        ],
+    }  # fmt: skip  (a fence away from the datum: only the FC's path must lie inside it)
+    ship.write_text(yaml.safe_dump(doc))
+    assert load_ship(ship).fence_area is not None

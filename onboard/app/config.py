@@ -381,7 +381,8 @@ def load_ship(path: str | Path) -> ResolvedShip:
             fence_source, "fence.source", "fc is for a boat on its own: a fleet's fence is the "
             "fleet file's",
         )  # fmt: skip
-    area, warnings = _resolve_fence(fence, fence_source, frame, spec, fleet)
+    from_fc = path_cfg.source == "fc"
+    area, warnings = _resolve_fence(fence, fence_source, frame, None if from_fc else spec, fleet)
     return ResolvedShip(
         file, cfg, vessel, frame, spec, autopilot, records_dir, datum, mission, fleet,
         fence, area, warnings,
@@ -389,15 +390,22 @@ def load_ship(path: str | Path) -> ResolvedShip:
 
 
 def _resolve_fence(
-    fence: FenceConfig, source: str, frame: LocalFrame, spec: PathSpec, fleet: ResolvedFleet | None
+    fence: FenceConfig,
+    source: str,
+    frame: LocalFrame,
+    spec: PathSpec | None,
+    fleet: ResolvedFleet | None,
 ) -> tuple[AllowedArea | None, tuple[str, ...]]:
-    """The allowed area, and the check that this boat's own path stays inside it."""
+    """The allowed area, and the check that this boat's own path stays inside it (spec None:
+    the path comes from the FC and is checked against the fence when it arrives)."""
     if not fence.enabled or fence.source == "fc":
         return None, ()  # a fence from the FC is checked when it arrives
     try:
         area = build_fence_area(fence, frame, Path(source).parent)
     except FenceError as exc:
         raise ConfigError(source, "fence", str(exc)) from exc
+    if spec is None:
+        return area, ()
     lateral_m = 0.0 if fleet is None or fleet.slot is None else fleet.slot.lateral_m
     own = slot_path(build_path(spec), lateral_m)
     xs, ys = own.sample(2000)

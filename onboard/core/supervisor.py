@@ -126,6 +126,7 @@ class Supervisor:
         self.transitions = 0
         self.waiting_for = "start-up"  # while STARTING: what the boat is waiting for
         self.reason = "start-up"  # why the boat is in its current mode
+        self._engaged_once = False
 
     @property
     def engaged(self) -> bool:
@@ -135,6 +136,8 @@ class Supervisor:
     def _go(self, t_s: float, new: Mode, reason: str) -> Transition | None:
         if new is self.mode:
             return None
+        if new is Mode.ACTIVE:
+            self._engaged_once = True
         tr = Transition(t_s, self.mode, new, reason)
         self.mode = new
         self.reason = reason
@@ -146,18 +149,28 @@ class Supervisor:
         if self.mode in (Mode.STOPPING, Mode.PATH_COMPLETE):
             return None
         cause = _cause(health)
+        # Disarmed before ever engaging is still the start: leaving it for another cause (no
+        # fix yet) or a start-up check (no mission, outside the fence) goes back to starting.
+        not_yet_up = self.mode is Mode.STARTING or (
+            self.mode is Mode.DISARMED and not self._engaged_once
+        )
         if cause is not None:
             self._clear_since_s = None
-            if self.mode is Mode.STARTING and cause is not Mode.DISARMED:
+            if not_yet_up and cause is not Mode.DISARMED:
                 self.waiting_for = health.reason or cause.value  # not a failsafe: not yet up
+                if self.mode is Mode.DISARMED:
+                    return self._go(t_s, Mode.STARTING, self.waiting_for)
                 self.reason = self.waiting_for  # e.g. "no telemetry", "no fix yet"
                 return None
             return self._go(t_s, cause, health.reason or cause.value)
         if self.mode is Mode.ACTIVE:
             return None
-        if self.mode is Mode.STARTING and health.start_blocker:
+        if not_yet_up and health.start_blocker:
             self.waiting_for = health.start_blocker
-            self.reason = f"refusing to start: {health.start_blocker}"
+            reason = f"refusing to start: {health.start_blocker}"
+            if self.mode is Mode.DISARMED:
+                return self._go(t_s, Mode.STARTING, reason)
+            self.reason = reason
             return None
         if self._clear_since_s is None:
             self._clear_since_s = t_s
@@ -172,6 +185,13 @@ class Supervisor:
 
     def complete(self, t_s: float) -> Transition | None:
         return self._go(t_s, Mode.PATH_COMPLETE, "end of path reached, holding neutral")
+
+    def new_path(self, t_s: float) -> Transition | None:
+        """A new path after the end of the last one: start again (engaged once all is well)."""
+        if self.mode is not Mode.PATH_COMPLETE:
+            return None
+        self.waiting_for = "a new path"
+        return self._go(t_s, Mode.STARTING, "a new path")
 
     def stop(self, t_s: float, reason: str) -> Transition | None:
         return self._go(t_s, Mode.STOPPING, reason)

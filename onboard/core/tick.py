@@ -349,8 +349,11 @@ class OnboardCore:
         # Flight-controller mode: who put it out of MANUAL decides whether we ask for it back.
         self._operator_has_control = False
         self._last_fc_failsafe_s = -math.inf  # the FC's own "... Failsafe" STATUSTEXT
+        self._last_fc_mode: int | None = None  # the FC's mode on the tick before
         self._servo_neutral_s: float | None = None  # newest SERVO_OUTPUT_RAW at trim: when
-        self.operator = OperatorState(can_reload=setup.path_source == "fc")
+        self.operator = OperatorState(
+            can_reload=setup.path_source == "fc" or setup.mission_master == setup.boat_id
+        )
         self.fence_area = setup.fence_area
         self.return_path = setup.return_path
         self.plan: MissionPlan | None = None  # the FC's mission in force (path source fc)
@@ -373,13 +376,14 @@ class OnboardCore:
         self._ingest(inp, out)
         nav = self.estimator.nav()  # once per tick: everything below uses this state
         for update in inp.plan_updates:
-            self._take_plan(update, nav, t_fleet_s, out)
+            self._take_plan(update, nav, now_s, t_fleet_s, out)
         if inp.peers is not None:
             self._hear_fleet_missions(inp.peers, out)
-        self._switch_fleet_mission(t_fleet_s, nav, out)
+        self._switch_fleet_mission(now_s, t_fleet_s, nav, out)
         self._operate(inp.operator_commands, nav, out)
         u_mission = self.setup.mission_speed_at(t_fleet_s)
-        if self.plan is not None:
+        if self.plan is not None and not self.operator.returning:
+            # The mission's speed changes are placed along its path, not the way back.
             u_mission = self.plan.speed_at(self.autopilot.w, u_mission)
         if self.fleet_mission is not None and self.fleet_mission.speed_mps is not None:
             u_mission = self.fleet_mission.speed_mps
@@ -583,7 +587,9 @@ class OnboardCore:
             MissionAck(setup.fleet_id, setup.boat_id, doc.mission_id, True)
         )
 
-    def _switch_fleet_mission(self, t_fleet_s: float, nav: NavState | None, out: _Outbox) -> None:
+    def _switch_fleet_mission(
+        self, now_s: float, t_fleet_s: float, nav: NavState | None, out: _Outbox
+    ) -> None:
         pending = self.fleet_pending
         if pending is None or t_fleet_s < pending.mission.valid_from_fleet_s:
             return
@@ -600,9 +606,21 @@ class OnboardCore:
         late = t_fleet_s - pending.mission.valid_from_fleet_s
         when = f" ({late:.1f} s late)" if late > 0.5 else ""
         out.say(SEVERITY_NOTICE, f"fleet mission {pending.mission.mission_id} in force{when}")
+        self._restart_after_end(now_s, out)
+
+    def _restart_after_end(self, now_s: float, out: _Outbox) -> None:
+        """A new path after the end of the old one (or of a return): go again."""
+        tr = self.supervisor.new_path(now_s)
+        if tr is not None:
+            self._announce(tr, out)
 
     def _take_plan(
-        self, update: PlanUpdate, nav: NavState | None, t_fleet_s: float, out: _Outbox
+        self,
+        update: PlanUpdate,
+        nav: NavState | None,
+        now_s: float,
+        t_fleet_s: float,
+        out: _Outbox,
     ) -> None:
         """A mission or fence from the FC: validated as a ship file's, switched to at once if
         valid (the guidance joins a new path from wherever the boat is), refused with the reason
@@ -633,6 +651,7 @@ class OnboardCore:
                     self.autopilot.reset(nav)
                 n = len(plan.waypoint_w)
                 out.say(SEVERITY_NOTICE, f"mission: {n} waypoints from the FC")
+                self._restart_after_end(now_s, out)
             else:
                 if not update.items:
                     self._say_waiting("fence", out)
@@ -796,13 +815,16 @@ class OnboardCore:
     def _fc_mode_problem(self, now_s: float, fc_mode: int | None, out: _Outbox) -> str | None:
         """None when the FC is in MANUAL (our overrides drive it), else why not, after asking
         for MANUAL back when a failsafe, not an operator, put it in HOLD."""
+        left_manual = self._last_fc_mode == ROVER_MODE_MANUAL
+        self._last_fc_mode = fc_mode
         if fc_mode is None or fc_mode == ROVER_MODE_MANUAL:
             self._operator_has_control = False
             return None
         fc_failsafe = now_s - self._last_fc_failsafe_s <= FC_FAILSAFE_MEMORY_S
         name = rover_mode_name(fc_mode)
-        if self.supervisor.engaged and not fc_failsafe:
-            # It left MANUAL while we were in control, with no failsafe of its own: someone chose.
+        # Left MANUAL while we watched, with no failsafe of its own: an operator chose (found
+        # out of MANUAL at start, it may be a failsafe's HOLD from before a restart).
+        if (self.supervisor.engaged or left_manual) and not fc_failsafe:
             self._operator_has_control = True
             # Said by the transition to fc-mode (`fc-mode: HOLD, operator has control`).
             out.log.append(LogLine(SEVERITY_WARNING, f"flight controller left MANUAL for {name}"))
