@@ -17,9 +17,11 @@ from onboard.app.config import load_ship, tick_setup
 from onboard.core.coordinator import Coordinator
 from onboard.core.fc_mission import MAV_CMD_NAV_WAYPOINT, MissionItem
 from onboard.core.fleet_mission import (
+    FleetCommand,
     FleetMission,
     decode_ack,
     decode_mission,
+    encode_command,
     encode_mission,
 )
 from onboard.core.geo import LocalFrame
@@ -39,6 +41,7 @@ def _fleet(tmp_path: Path, turn_radius_m: float) -> dict[str, OnboardCore]:
     fleet["formation"]["graph"] = ["usv1-usv2", "usv2-usv3"]
     fleet["path"]["turn_radius_m"] = turn_radius_m
     fleet["mission_master"] = "usv1"
+    fleet["base_station"] = "base"
     (tmp_path / "fleet.yaml").write_text(yaml.safe_dump(fleet))
     cores = {}
     for k, boat in enumerate(BOATS, start=1):
@@ -184,3 +187,36 @@ def test_the_document_round_trips_and_is_bounded() -> None:
          "a waypoint is not a latitude/longitude"),
     ):  # fmt: skip
         assert decode_mission(json.dumps(bad).encode()) == reason
+
+
+def test_the_base_stations_commands_and_missions_are_carried_out_and_answered(
+    tmp_path: Path,
+) -> None:
+    from onboard.core.telemetry import ROVER_MODE_HOLD, ROVER_MODE_MANUAL
+
+    cores = _fleet(tmp_path, turn_radius_m=400.0)
+    boat = cores["usv2"]
+    frame = boat.setup.frame
+    # The base station's mission (its own id, not the master's) is taken.
+    doc = FleetMission("paper5", "base", 4, 12.0, tuple(frame.to_geodetic(x, y) for x, y in DOGLEG),
+                       "legs", 400.0, 3.0)  # fmt: skip
+    r = _tick(boat, 10.0, peers=PeerInbox(missions=(encode_mission(doc),)))
+    ack = decode_ack(r.mission_ack)
+    assert ack is not None and ack.accepted and ack.mission_id == 4 and ack.of == "mission"
+
+    def command(t: float, cid: int, name: str, origin: str = "base") -> TickResult:
+        c = FleetCommand("paper5", origin, cid, name)  # type: ignore[arg-type]
+        return _tick(boat, t, peers=PeerInbox(commands=(encode_command(c),)))
+
+    r = command(11.0, 0, "stop")
+    ack = decode_ack(r.mission_ack)
+    assert ack is not None and ack.accepted and ack.of == "command" and ack.mission_id == 0
+    assert r.mode_request == ROVER_MODE_HOLD and boat.fleet_stopped
+    assert "USV stop from the base station: neutral, FC to HOLD" in _texts(r)
+    r = command(12.0, 1, "resume")
+    assert r.mode_request == ROVER_MODE_MANUAL and not boat.fleet_stopped
+    command(13.0, 1, "stop")  # the same id again: not a new command
+    assert not boat.fleet_stopped
+    r = command(14.0, 2, "stop", origin="usv3")  # a boat speaking for the base station
+    assert r.mission_ack is None and not boat.fleet_stopped
+    assert boat.fleet_mission_rejections == {"command from usv3, not the base station": 1}

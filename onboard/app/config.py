@@ -169,11 +169,17 @@ class FleetConfig:
     # and how far ahead of its arrival every boat switches to it.
     mission_master: str | None = None
     mission_lead_s: float = num(default=5.0, min=1.0, max=600.0, unit="s")
+    # The base station's id (docs/base-station.md): its missions and commands are taken too.
+    base_station: str | None = None
 
     def __post_init__(self) -> None:
         _check_name("fleet_id", self.fleet_id)
         if self.mission_master is not None and self.formation is None:
             raise ValueError("mission_master: only a formation has a fleet path to set")
+        if self.base_station is not None:
+            _check_name("base_station", self.base_station)
+            if self.base_station in self.members_or_boats():
+                raise ValueError(f"base_station: {self.base_station!r} is a boat's id")
         slots = self.formation.slots if self.formation is not None else {}
         if self.mission_master is not None and self.mission_master not in slots:
             raise ValueError(f"mission_master: {self.mission_master!r} has no slot")
@@ -198,6 +204,9 @@ class FleetConfig:
                 f"mission: u_d ({self.mission.min_speed_mps:g} m/s at its lowest) must exceed "
                 f"the coordination bound h ({h:g} m/s)"
             )
+
+    def members_or_boats(self) -> frozenset[str]:
+        return frozenset(self.formation.slots if self.formation is not None else self.boats)
 
     @property
     def members(self) -> frozenset[str]:
@@ -517,6 +526,7 @@ def tick_setup(ship: ResolvedShip) -> TickSetup:
             else {}
         ),
         mission_master=fleet.config.mission_master if fleet is not None else None,
+        base_station=fleet.config.base_station if fleet is not None else None,
         mission_lead_s=fleet.config.mission_lead_s if fleet is not None else 5.0,
         fence_source=ship.fence.source,
         path_kind=path_cfg.kind if path_cfg is not None else "auto",

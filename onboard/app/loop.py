@@ -29,6 +29,7 @@ from types import FrameType
 from onboard.app.config import ResolvedShip, tick_setup
 from onboard.core.coordinator import Coordinator
 from onboard.core.estimator import StateEstimator
+from onboard.core.fleet_mission import FleetEvent, encode_event
 from onboard.core.path import build_path
 from onboard.core.peer_table import PeerTable
 from onboard.core.stats import median_p99
@@ -79,6 +80,7 @@ class Onboard:
         self._fc_time = link.time_map  # the FC session's map of boot time onto loop time
         self._read_done = time.perf_counter()
         self._now_s = 0.0  # loop time of the tick being gathered and applied
+        self._t_fleet_s = 0.0  # and its fleet time
         self.read_to_write_s = math.nan  # newest telemetry read -> command written, this tick
 
     @property
@@ -120,6 +122,7 @@ class Onboard:
         hb = self.link.last_fc_heartbeat
         peers = None
         t_fleet_s = self.fleet_time_s()
+        self._t_fleet_s = t_fleet_s
         if self.fleet is not None:
             peers = self.fleet.link.take()
         return TickInput(
@@ -142,6 +145,10 @@ class Onboard:
             self.link.send_set_mode(result.mode_request)
         for severity, text in result.statustexts:
             self.link.send_statustext(severity, text)
+            if self.fleet is not None:
+                # The same events for a base station's log, stamped with fleet time.
+                event = FleetEvent(self.cfg.boat_id, self._t_fleet_s, severity, text)
+                self.fleet.link.publish_event(encode_event(event))
         for ack in result.command_acks:
             self.link.send_command_ack(ack)
         if result.mission_reload:

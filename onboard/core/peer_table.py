@@ -34,6 +34,7 @@ class PeerInbox:
     # Fleet mission documents (onboard.core.fleet_mission) and each boat's answer, as received.
     missions: tuple[bytes | None, ...] = ()
     mission_acks: tuple[tuple[str | None, bytes | None], ...] = ()
+    commands: tuple[bytes | None, ...] = ()  # fleet commands (the base station's)
 
 
 @dataclass

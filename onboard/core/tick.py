@@ -46,6 +46,7 @@ from onboard.core.fleet_mission import (
     FleetPlan,
     MissionAck,
     decode_ack,
+    decode_command,
     decode_mission,
     encode_ack,
     encode_mission,
@@ -54,7 +55,9 @@ from onboard.core.fleet_mission import (
 from onboard.core.formation import Slot
 from onboard.core.geo import LocalFrame
 from onboard.core.operator import (
+    MAV_CMD_DO_PAUSE_CONTINUE,
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
     CommandAck,
     OperatorCommand,
@@ -182,6 +185,7 @@ class TickSetup:
     slots: Mapping[str, Slot] = field(default_factory=dict)
     mission_master: str | None = None
     mission_lead_s: float = 5.0
+    base_station: str | None = None  # its missions and commands are taken too (docs/fleet.md)
     lateral_offset_m: float = 0.0  # this boat's slot offset of the reference path
 
 
@@ -365,6 +369,8 @@ class OnboardCore:
         self.fleet_switch_fleet_s: float | None = None
         self._my_fleet_mission: FleetMission | None = None
         self.mission_acks: dict[tuple[int, str], MissionAck] = {}
+        self.fleet_command_seen = -1
+        self.fleet_stopped = False  # the base station's stop is in force: neutral, FC in HOLD
         self.fleet_mission_rejections: dict[str, int] = {}
         self.fc_outputs_neutral_ticks = 0  # ticks we commanded thrust the FC did not apply
 
@@ -413,7 +419,7 @@ class OnboardCore:
         self.separation_out = None
         if self.coordinator is not None and inp.peers is not None:
             self.coordinator.table.ingest(inp.peers, t_fleet_s)
-        if nav is not None and self.supervisor.engaged:
+        if nav is not None and self.supervisor.engaged and not self.fleet_stopped:
             op = self.operator
             if (
                 self.coordinator is not None
@@ -553,10 +559,48 @@ class OnboardCore:
                 self._reject_fleet_mission(f"malformed ({doc})")
                 continue
             self._offer_fleet_mission(doc, out)
+        for payload in peers.commands:
+            self._take_fleet_command(payload, out)
         for boat, payload in peers.mission_acks:
             ack = decode_ack(payload)
             if ack is not None and ack.boat == boat and ack.fleet_id == self.setup.fleet_id:
                 self.mission_acks[(ack.mission_id, ack.boat)] = ack
+
+    def _take_fleet_command(self, payload: bytes | None, out: _Outbox) -> None:
+        """The base station's fleet command: carried out as the operator's command of the same
+        meaning (pause, resume, return) or neutral with the FC put in HOLD (stop), answered."""
+        setup = self.setup
+        cmd = decode_command(payload)
+        if isinstance(cmd, str):
+            self._reject_fleet_mission(f"malformed command ({cmd})")
+            return
+        if cmd.fleet_id != setup.fleet_id or cmd.origin != setup.base_station:
+            self._reject_fleet_mission(f"command from {cmd.origin}, not the base station")
+            return
+        if cmd.command_id <= self.fleet_command_seen:
+            return
+        self.fleet_command_seen = cmd.command_id
+        accepted, reason = True, ""
+        if cmd.command == "stop":
+            self.fleet_stopped = True
+            out.mode_request = ROVER_MODE_HOLD
+            out.say(SEVERITY_WARNING, "stop from the base station: neutral, FC to HOLD")
+        else:
+            mav = {"pause": (MAV_CMD_DO_PAUSE_CONTINUE, 0.0),
+                   "resume": (MAV_CMD_DO_PAUSE_CONTINUE, 1.0),
+                   "return": (MAV_CMD_NAV_RETURN_TO_LAUNCH, 0.0)}[cmd.command]  # fmt: skip
+            if cmd.command == "resume" and self.fleet_stopped:
+                self.fleet_stopped = False
+                out.mode_request = ROVER_MODE_MANUAL
+            op = OperatorCommand(0.0, 0, 0, mav[0], (mav[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            before = len(out.command_acks)
+            self._operate([op], self.estimator.nav(), out)
+            result = out.command_acks.pop(before).result  # not for a ground station
+            accepted = result == MAV_RESULT_ACCEPTED
+            reason = "" if accepted else f"MAV_RESULT {result}"
+        out.mission_ack = encode_ack(
+            MissionAck(setup.fleet_id, setup.boat_id, cmd.command_id, accepted, reason, "command")
+        )
 
     def _reject_fleet_mission(self, reason: str) -> None:
         self.fleet_mission_rejections[reason] = self.fleet_mission_rejections.get(reason, 0) + 1
@@ -565,10 +609,10 @@ class OnboardCore:
         """A document: ignored unless it is the mission master's and new; then checked with
         this boat's rules, answered, and scheduled for its fleet time."""
         setup = self.setup
-        if doc.fleet_id != setup.fleet_id or setup.mission_master is None:
+        if doc.fleet_id != setup.fleet_id or not (setup.mission_master or setup.base_station):
             self._reject_fleet_mission("not for this fleet")
             return
-        if doc.origin != setup.mission_master:
+        if doc.origin not in (setup.mission_master, setup.base_station):
             self._reject_fleet_mission(f"from {doc.origin}, not the mission master")
             return
         if doc.mission_id <= self.fleet_mission_seen:

@@ -10,7 +10,9 @@ Key layout (`prefix` = `ZenohConfig.key_prefix`, default "usv"):
     {prefix}/{fleet}/{boat}/state   put: one peer_codec payload per publish period
     {prefix}/{fleet}/{boat}/alive   liveliness token, held while the boat's session is up
     {prefix}/{fleet}/mission        put: the fleet's mission document (the mission master)
-    {prefix}/{fleet}/{boat}/mission-ack   put: that boat's answer to a mission document
+    {prefix}/{fleet}/{boat}/mission-ack   put: that boat's answer to a mission or a command
+    {prefix}/{fleet}/command        put: a fleet command (the base station)
+    {prefix}/{fleet}/{boat}/event   put: one of that boat's STATUSTEXT-level events
 
 A boat subscribes to `{prefix}/{fleet}/*/state` (remote origin only: its own puts are not looped
 back) and to the liveliness of `{prefix}/{fleet}/*/alive` with history, so tokens that existed
@@ -86,6 +88,14 @@ def mission_key(prefix: str, fleet: str) -> str:
 
 def mission_ack_key(prefix: str, fleet: str, boat: str) -> str:
     return f"{prefix}/{fleet}/{boat}/mission-ack"
+
+
+def command_key(prefix: str, fleet: str) -> str:
+    return f"{prefix}/{fleet}/command"
+
+
+def event_key(prefix: str, fleet: str, boat: str) -> str:
+    return f"{prefix}/{fleet}/{boat}/event"
 
 
 def alive_key(prefix: str, fleet: str, boat: str) -> str:
@@ -189,6 +199,7 @@ class FleetLink:
         # Mission documents and answers: rare, small; a flood of them loses the oldest.
         self._rx_missions: collections.deque[bytes | None] = collections.deque(maxlen=16)
         self._rx_acks: collections.deque[tuple[str, bytes | None]] = collections.deque(maxlen=64)
+        self._rx_commands: collections.deque[bytes | None] = collections.deque(maxlen=16)
         self._overflow_lock = threading.Lock()
         self._overflow = 0
         self._session: zenoh.Session | None = None
@@ -236,6 +247,12 @@ class FleetLink:
             self._entities.append(
                 session.declare_subscriber(
                     mission_ack_key(prefix, fleet, "*"), self._on_mission_ack,
+                    allowed_origin=zenoh.Locality.REMOTE,
+                )
+            )  # fmt: skip
+            self._entities.append(
+                session.declare_subscriber(
+                    command_key(prefix, fleet), self._on_command,
                     allowed_origin=zenoh.Locality.REMOTE,
                 )
             )  # fmt: skip
@@ -288,6 +305,10 @@ class FleetLink:
     def _on_mission(self, sample: zenoh.Sample) -> None:
         payload = sample.payload
         self._rx_missions.append(payload.to_bytes() if len(payload) <= 16_384 else None)
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload
+        self._rx_commands.append(payload.to_bytes() if len(payload) <= 1024 else None)
 
     def _on_mission_ack(self, sample: zenoh.Sample) -> None:
         payload = sample.payload
@@ -342,8 +363,10 @@ class FleetLink:
         for _ in range(len(self._rx_acks)):
             key, payload = self._rx_acks.popleft()
             acks.append((self._boat_of(key, "/mission-ack"), payload))
+        commands = tuple(self._rx_commands.popleft() for _ in range(len(self._rx_commands)))
         self.counters["rx-mission"] += len(missions)
-        return PeerInbox(tuple(states), tuple(alive), missions, tuple(acks))
+        self.counters["rx-command"] += len(commands)
+        return PeerInbox(tuple(states), tuple(alive), missions, tuple(acks), commands)
 
     def drain(self, now_fleet_s: float) -> int:
         """Validate everything queued since the last call into the table; returns how many."""
@@ -385,6 +408,11 @@ class FleetLink:
     def publish_mission(self, payload: bytes) -> None:
         """The fleet's mission document (onboard.core.fleet_mission), from the mission master."""
         self._put(mission_key(self.cfg.key_prefix, self.table.fleet_id), payload, "mission")
+
+    def publish_event(self, payload: bytes) -> None:
+        """One of this boat's events (onboard.core.fleet_mission.encode_event)."""
+        key = event_key(self.cfg.key_prefix, self.table.fleet_id, self.table.self_id)
+        self._put(key, payload, "event")
 
     def publish_mission_ack(self, payload: bytes) -> None:
         """This boat's answer to a mission document."""
