@@ -28,6 +28,7 @@ from typing import Any
 
 import yaml
 
+from hil.base_rig import BaseRun, switch_times
 from hil.procs import Child, apply_process_fault, wait_for
 from hil.scenario import ResolvedScenario, resolve
 from hil.scoring import load_truth, score_truth, trace_from_truth, xi_from_truth
@@ -141,6 +142,12 @@ def run_variant(
     ]  # fmt: skip
     with_rogue = cfg.hil.rogue_rate_hz > 0.0 and fleet
     rogue = Child("rogue", rogue_argv, out_dir / "rogue.log") if with_rogue else None
+    base = (
+        BaseRun(cfg.base, out_dir / "fleet.yaml", out_dir, clock_path, endpoints,
+                cfg.hil.speed_factor, free_tcp_ports(1)[0])
+        if cfg.base is not None
+        else None
+    )  # fmt: skip
     wall0 = time.monotonic()
     # The records' run directories are named by this clock (UTC, to the second).
     started_utc = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -157,6 +164,10 @@ def run_variant(
             child.start()
         if rogue is not None:
             rogue.start()
+        if base is not None:
+            base.start()
+            if progress:
+                progress(f"  base station: {base.url}")
         faults = sorted(cfg.hil.process_faults, key=lambda f: f.at_s)
         next_report = 0.0
         last_cpu_sample = time.monotonic()
@@ -168,6 +179,8 @@ def run_variant(
                 events.append({"t_s": now, "boat": f.boat, "action": f.action})
                 if progress:
                     progress(f"  t={now:6.1f} s  {f.action} {f.boat}")
+            if base is not None:
+                base.poll(now)
             if progress and now >= next_report:
                 progress(f"  [{r.variant}] t={now:6.1f} s / {cfg.duration_s:.0f} s")
                 next_report += 50.0
@@ -184,7 +197,10 @@ def run_variant(
                 last_cpu_sample = time.monotonic()
             time.sleep(0.02)
         clock.close()
+        base_state = base.state() if base is not None else None
     finally:
+        if base is not None:
+            base.stop()
         codes = {b: c.stop() for b, c in onboards.items()}
         if rogue is not None:
             codes["rogue"] = rogue.stop()
@@ -213,6 +229,7 @@ def run_variant(
         "config": to_plain(cfg) | {"plant_params": to_plain(r.plant)},
         "boats": scores.boats,
         **({"formation": scores.formation} if scores.formation is not None else {}),
+        **({"base": _base_metrics(base, base_state, out_dir, boats)} if base is not None else {}),
         "exit_codes": {"serve": serve_code, **codes},
         "events": events,
         "serve": serve_stats,
@@ -221,6 +238,18 @@ def run_variant(
             c.name: round(c.cpu_s, 3)
             for c in (serve, *onboards.values(), *([rogue] if rogue else []))
         },
+    }
+
+
+def _base_metrics(base: BaseRun, state: Any, out_dir: Path, boats: list[str]) -> dict[str, Any]:
+    """The base station's part of metrics.json: each action with the base's answer, each
+    boat's answer to it as the base heard it, and when each boat switched to each mission."""
+    acks = state.get("acks", {}) if isinstance(state, dict) else {}
+    return {
+        "actions": base.actions,
+        "acks": acks,
+        "process_events": base.events,
+        "switch_fleet_time_s": {b: switch_times(out_dir / f"statustext_{b}.log") for b in boats},
     }
 
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil.basespec import BaseSpec
 from hil.hilspec import HilSpec
 from hil.plant import CurrentConfig, PlantParams, WindConfig
 from onboard.app.files import load_yaml_file
@@ -94,8 +95,12 @@ class ScenarioConfig:
     # Extra ship-file keys for each boat's `usv-onboard` in the rig (estimator, failsafe, loop);
     # validated when the rig writes and loads the ship files, before anything starts.
     onboard: dict[str, Any] = field(default_factory=dict)
+    # `usv-hil rig` only: usv-base beside the fleet and the operator's actions on it.
+    base: BaseSpec | None = None
 
     def __post_init__(self) -> None:
+        if self.base is not None and self.formation is None:
+            raise ValueError("base: the base station's missions are for a formation")
         if not self.boats:
             raise ValueError("boats: a scenario needs at least one boat")
         own = sorted(b for b, spec in self.boats.items() if spec.path or spec.speed_mps)

@@ -116,6 +116,8 @@ def fleet_file_for(r: ResolvedScenario) -> dict[str, Any]:
     else:
         fleet["boats"] = list(cfg.boats)
     fleet["separation"] = dict(raw_sep) if isinstance(raw_sep, dict) else to_plain(cfg.separation)
+    if cfg.base is not None:
+        fleet["base_station"] = cfg.base.id
     return fleet
 
 
