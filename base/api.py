@@ -58,9 +58,9 @@ def _finite(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _points(raw: object, what: str) -> list[tuple[float, float]] | str:
-    if not isinstance(raw, list) or not 2 <= len(raw) <= MAX_WAYPOINTS:
-        return f"{what}: needs 2 to {MAX_WAYPOINTS} points"
+def _points(raw: object, what: str, least: int) -> list[tuple[float, float]] | str:
+    if not isinstance(raw, list) or not least <= len(raw) <= MAX_WAYPOINTS:
+        return f"{what}: needs {least} to {MAX_WAYPOINTS} points"
     out = []
     for k, p in enumerate(raw):
         if not (isinstance(p, list | tuple) and len(p) == 2 and all(_finite(v) for v in p)):
@@ -69,20 +69,22 @@ def _points(raw: object, what: str) -> list[tuple[float, float]] | str:
     return out
 
 
-def _geodetic(fleet: BaseFleet, frame: object, raw: object) -> list[tuple[float, float]] | str:
-    """Waypoints as [lat_deg, lon_deg], from either frame."""
+def _geodetic(
+    fleet: BaseFleet, frame: object, raw: object, what: str = "waypoints", least: int = 2
+) -> list[tuple[float, float]] | str:
+    """Points as [lat_deg, lon_deg], from either frame."""
     if frame not in ("geodetic", "local"):
         return f"frame: 'geodetic' or 'local', not {frame!r}"
-    points = _points(raw, "waypoints")
+    points = _points(raw, what, least)
     if isinstance(points, str):
         return points
     if frame == "local":
         if any(math.hypot(n, e) > 50_000.0 for n, e in points):
-            return "waypoints: more than 50 km from the datum"
+            return f"{what}: more than 50 km from the datum"
         return [fleet.frame.to_geodetic(n, e) for n, e in points]
     for k, (lat, lon) in enumerate(points):
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            return f"waypoints[{k}]: ({lat}, {lon}) is not a latitude/longitude"
+            return f"{what}[{k}]: ({lat}, {lon}) is not a latitude/longitude"
     return points
 
 
@@ -171,9 +173,9 @@ def convert_request(body: object, fleet: BaseFleet) -> dict[str, Any] | str:
     """{frame, points} -> the points in both frames: {local: [[n, e]], geodetic: [[lat, lon]]}."""
     if not isinstance(body, dict):
         return "the body must be a JSON object"
-    geodetic = _geodetic(fleet, body.get("frame", "geodetic"), body.get("points"))
+    geodetic = _geodetic(fleet, body.get("frame", "geodetic"), body.get("points"), "points", 1)
     if isinstance(geodetic, str):
-        return geodetic.replace("waypoints", "points")
+        return geodetic
     return {
         "geodetic": [[round(lat, 8), round(lon, 8)] for lat, lon in geodetic],
         "local": [[round(v, 3) for v in fleet.frame.to_ned(lat, lon)] for lat, lon in geodetic],
