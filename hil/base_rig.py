@@ -92,9 +92,20 @@ class BaseRun:
             if action.mission is not None:
                 body = {**action.mission, "validate": action.validate}
                 answer = self._post("/api/mission", body)
+                key = f"mission {answer.get('mission_id')}" if isinstance(answer, dict) else ""
             else:
                 answer = self._post("/api/command", {"command": action.command})
-            self.actions.append({"label": label, "sent_at_s": now_s, "answer": answer})
+                key = f"command {answer.get('command_id')}" if isinstance(answer, dict) else ""
+            self.actions.append(
+                {"label": label, "sent_at_s": now_s, "answer": answer, "key": key, "acks": None}
+            )
+        # The answers as the base heard them, taken when the window after each action ends (a
+        # restarted base knows only what it heard since).
+        for entry in self.actions:
+            if entry["acks"] is None and now_s >= entry["sent_at_s"] + self.spec.ack_window_s:
+                state = self.state()
+                acks = state.get("acks", {}) if isinstance(state, dict) else {}
+                entry["acks"] = acks.get(entry["key"], {}).get("answers", {})
 
     def _post(self, path: str, body: dict[str, Any]) -> Any:
         try:

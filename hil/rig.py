@@ -244,10 +244,14 @@ def run_variant(
 def _base_metrics(base: BaseRun, state: Any, out_dir: Path, boats: list[str]) -> dict[str, Any]:
     """The base station's part of metrics.json: each action with the base's answer, each
     boat's answer to it as the base heard it, and when each boat switched to each mission."""
-    acks = state.get("acks", {}) if isinstance(state, dict) else {}
+    final = state.get("acks", {}) if isinstance(state, dict) else {}
+    for entry in base.actions:  # an action too close to the end for its window: the last view
+        if entry["acks"] is None:
+            entry["acks"] = final.get(entry["key"], {}).get("answers", {})
     return {
         "actions": base.actions,
-        "acks": acks,
+        # Per action label: each boat's answer (accepted, reason, delay_s) as the base heard it.
+        "acks": {entry["label"]: entry["acks"] for entry in base.actions},
         "process_events": base.events,
         "switch_fleet_time_s": {b: switch_times(out_dir / f"statustext_{b}.log") for b in boats},
     }

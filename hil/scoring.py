@@ -106,11 +106,13 @@ def trace_from_truth(
     )  # fmt: skip
 
 
-def xi_from_truth(r: ResolvedScenario, boat: str, trace: BoatTrace) -> np.ndarray:
+def xi_from_truth(
+    r: ResolvedScenario, boat: str, trace: BoatTrace, reference: Track | None = None
+) -> np.ndarray:
     """xi_j = s_j - a_j from the true pivot positions, s_j in reference arc length
-    (docs/method.md §6.1)."""
+    (docs/method.md §6.1); on the scenario's path, or on `reference` (a fleet mission's)."""
     assert r.config.formation is not None
-    reference = build_path(r.config.path)
+    reference = build_path(r.config.path) if reference is None else reference
     a = r.config.formation.slot(boat).along_m
     xi = np.empty_like(trace.x_m)
     w = reference.nearest(float(trace.x_m[0]), float(trace.y_m[0]))
