@@ -360,7 +360,7 @@ def test_a_mission_is_refused_with_the_boats_reason_and_not_published(tmp_path: 
         t += 1.0
     assert len(link.missions) == 2  # only the two sent unchecked
     # Malformed requests never reach a document.
-    for body, reason in (
+    malformed: tuple[tuple[object, str], ...] = (
         ({"waypoints": [[35.7, 120.1]]}, "waypoints: needs 2 to 200 points"),
         ({"frame": "polar", "waypoints": DOGLEG}, "frame: 'geodetic' or 'local', not 'polar'"),
         ({"waypoints": [[95.0, 0.0], [0.0, 0.0]]},
@@ -369,8 +369,9 @@ def test_a_mission_is_refused_with_the_boats_reason_and_not_published(tmp_path: 
         ({"frame": "local", "waypoints": DOGLEG, "kind": "zigzag"},
          "kind: one of auto, line, spline, legs (got 'zigzag')"),
         ([1, 2], "the body must be a JSON object"),
-    ):  # fmt: skip
-        assert st.submit_mission(body)[1]["reason"] == reason
+    )  # fmt: skip
+    for request, reason in malformed:
+        assert st.submit_mission(request)[1]["reason"] == reason
     assert len(link.missions) == 2
 
 
@@ -517,7 +518,7 @@ def test_a_qgc_plan_and_a_geojson_line_give_the_editors_waypoints(fleet: BaseFle
     assert plan_import(json.dumps({"type": "Point", "coordinates": [0, 0]}), fleet) == (
         "neither a QGroundControl .plan (fileType Plan) nor GeoJSON"
     )
-    assert plan_import("{", fleet).startswith("not JSON")
+    assert str(plan_import("{", fleet)).startswith("not JSON")
     # Through the station: 200 with the waypoints, nothing published.
     st, link, _ = station(fleet)
     assert st.import_plan(json.dumps(line))[0] == 200 and not link.missions
