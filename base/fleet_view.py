@@ -660,9 +660,10 @@ class FleetView:
             return row
         fresh = self._fresh(boat, t_fleet_s) is not None
         flags = StatusFlags(s.flags)
-        error_m = None
+        error_m = None  # none without a usable neighbour (the boat runs u_c = u_d)
         if boat in xi_usable:
-            error_m = sum(xi_usable[boat] - xi_usable[n] for n in heard if n in xi_usable)
+            terms = [xi_usable[boat] - xi_usable[n] for n in heard if n in xi_usable]
+            error_m = sum(terms) if terms else None
         row.update(
             has_sample=True,
             state=self._state(b, s, fresh),
