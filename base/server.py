@@ -241,14 +241,19 @@ async def _push(ws: web.WebSocketResponse, station: BaseStation, period_s: float
     next_s = time.monotonic()
     while not ws.closed:
         view = station.view
-        snap = view.snapshot(
-            station.now(), geometry=view.geometry_version != geometry_sent,
-            events_after=events_after,
-        )  # fmt: skip
-        geometry_sent = snap["geometry_version"]
-        if snap["events"]:
-            events_after = snap["events"][-1]["n"]
-        await ws.send_str(json.dumps(snap, allow_nan=False))
+        try:
+            snap = view.snapshot(
+                station.now(), geometry=view.geometry_version != geometry_sent,
+                events_after=events_after,
+            )  # fmt: skip
+            text = json.dumps(snap, allow_nan=False)
+        except Exception:  # a bug here must cost one push, never the page's updates
+            log.exception("snapshot failed")
+        else:
+            await ws.send_str(text)
+            geometry_sent = snap["geometry_version"]
+            if snap["events"]:
+                events_after = snap["events"][-1]["n"]
         next_s = max(next_s + period_s, time.monotonic())
         await asyncio.sleep(next_s - time.monotonic())
 
