@@ -220,3 +220,23 @@ def test_the_base_stations_commands_and_missions_are_carried_out_and_answered(
     r = command(14.0, 2, "stop", origin="usv3")  # a boat speaking for the base station
     assert r.mission_ack is None and not boat.fleet_stopped
     assert boat.fleet_mission_rejections == {"command from usv3, not the base station": 1}
+
+
+def test_the_master_numbers_after_the_base_station_and_an_older_mission_is_answered_once(
+    tmp_path: Path,
+) -> None:
+    cores = _fleet(tmp_path, turn_radius_m=400.0)
+    master, boat = cores["usv1"], cores["usv2"]
+    frame = master.setup.frame
+    points = tuple(frame.to_geodetic(x, y) for x, y in DOGLEG)
+    base_doc = FleetMission("paper5", "base", 300, 12.0, points, "legs", 400.0, None)
+    _tick(master, 10.0, peers=PeerInbox(missions=(encode_mission(base_doc),)))
+    r = _tick(master, 20.0, plan_updates=(PlanUpdate("mission", _items(frame, DOGLEG)),))
+    doc = decode_mission(r.fleet_mission)
+    assert isinstance(doc, FleetMission) and doc.mission_id == 301
+    _tick(boat, 20.1, peers=PeerInbox(missions=(r.fleet_mission,)))
+    old = encode_mission(base_doc)
+    first = _tick(boat, 20.2, peers=PeerInbox(missions=(old,)))
+    ack = decode_ack(first.mission_ack)
+    assert ack is not None and not ack.accepted and ack.reason == "older than fleet mission 301"
+    assert _tick(boat, 20.3, peers=PeerInbox(missions=(old,))).mission_ack is None  # once

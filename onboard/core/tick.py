@@ -370,6 +370,7 @@ class OnboardCore:
         self._my_fleet_mission: FleetMission | None = None
         self.mission_acks: dict[tuple[int, str], MissionAck] = {}
         self.fleet_command_seen = -1
+        self._refused_old: set[int] = set()  # older mission ids answered once
         self.fleet_stopped = False  # the base station's stop is in force: neutral, FC in HOLD
         self.fleet_mission_rejections: dict[str, int] = {}
         self.fc_outputs_neutral_ticks = 0  # ticks we commanded thrust the FC did not apply
@@ -534,8 +535,10 @@ class OnboardCore:
         try:
             fc = mission_from_items(update.items or ())
             prev = self._my_fleet_mission
+            # Newer than any mission heard (the base station's too), or the boats drop it.
+            last = max(self.fleet_mission_seen, -1 if prev is None else prev.mission_id)
             doc = FleetMission(
-                setup.fleet_id, setup.boat_id, 0 if prev is None else prev.mission_id + 1,
+                setup.fleet_id, setup.boat_id, last + 1,
                 t_fleet_s + setup.mission_lead_s, fc.geodetic_waypoints, setup.path_kind,
                 setup.path_turn_radius_m, fc.speed_after(-1, math.nan),
             )  # fmt: skip
@@ -616,7 +619,14 @@ class OnboardCore:
             self._reject_fleet_mission(f"from {doc.origin}, not the mission master")
             return
         if doc.mission_id <= self.fleet_mission_seen:
-            return  # a republication (or an older one)
+            if doc.mission_id < self.fleet_mission_seen and doc.mission_id not in self._refused_old:
+                # An older mission than the one taken: said once, so its sender sees why.
+                self._refused_old.add(doc.mission_id)
+                why = f"older than fleet mission {self.fleet_mission_seen}"
+                out.mission_ack = encode_ack(
+                    MissionAck(setup.fleet_id, setup.boat_id, doc.mission_id, False, why)
+                )
+            return  # a republication
         self.fleet_mission_seen = doc.mission_id
         try:
             plan = fleet_plan(doc, setup.frame, setup.slots, setup.boat_id, self.fence_area)
