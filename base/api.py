@@ -127,12 +127,21 @@ def mission_document(
         fleet.fleet_id, origin, mission_id, now_fleet_s + fleet.mission_lead_s, tuple(points),
         cast(PathKind, kind), float(radius), None if speed is None else float(speed),
     )  # fmt: skip
-    # The boats decode the bytes: check what they will read, with their decoder.
+    # The boats decode the bytes: check what they will read, with their decoder. A new fence
+    # (zones as the document carries them) and new slots ({boat: [along_m, lateral_m]}) ride
+    # along when the body gives them.
     try:
-        decoded = decode_mission(encode_mission(m))
+        raw = json.loads(encode_mission(m))
     except ValueError as exc:
         return one_line(exc)
-    return decoded
+    for key in ("fence", "slots"):
+        if body.get(key) is not None:
+            raw[key] = body[key]
+    try:
+        data = json.dumps(raw, allow_nan=False).encode()
+    except ValueError as exc:
+        return one_line(exc)
+    return decode_mission(data)
 
 
 def mission_preview(fleet: BaseFleet, m: FleetMission) -> dict[str, Any]:

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from onboard.core.fc_mission import one_line
-from onboard.core.fence import AllowedArea, Circle, Polygon
+from onboard.core.fence import AllowedArea, Circle, FenceConfig, Polygon
 from onboard.core.fleet_mission import (
     FleetCommand,
     FleetMission,
@@ -119,7 +119,9 @@ def mission_problem(fleet: BaseFleet, m: FleetMission) -> str | None:
         # same inputs: the first call makes it (the costly part), the others build their plans.
         area = fleet.area if k == 0 else None
         try:
-            fleet_plan(m, fleet.frame, fleet.slots, boat, area)
+            fleet_plan(
+                m, fleet.frame, fleet.slots, boat, area, FenceConfig(margin_m=fleet.fence_margin_m)
+            )
         except PlanRefusedError as exc:
             return str(exc)
         except ValueError as exc:  # the reverse path, which the boat builds after its checks

@@ -536,3 +536,26 @@ def test_points_convert_between_the_two_frames(fleet: BaseFleet) -> None:
     assert convert_request({"frame": "local", "points": []}, fleet) == (
         "points: needs 1 to 200 points"
     )
+
+
+def test_a_mission_may_carry_a_new_fence_and_new_slots(fleet: BaseFleet) -> None:
+    """The body's fence (zones as the document carries them) and slots reach the document,
+    checked with the boats' rules: a fence the new path leaves and slots of unknown boats are
+    refused with the boats' reason."""
+    lat0, lon0 = fleet.frame.datum.lat0_deg, fleet.frame.datum.lon0_deg
+    big = {"inclusion_circles": [{"center": [lat0, lon0], "radius_m": 8000.0}]}
+    slots = {b: [-40.0 * k, 20.0 * k] for k, b in enumerate(fleet.boats)}
+    body = {"frame": "local", "waypoints": DOGLEG, "turn_radius_m": 400.0, "fence": big,
+            "slots": slots}  # fmt: skip
+    m = mission_request(body, fleet, "base", 1, 10.0)
+    assert not isinstance(m, str), m
+    assert m.fence is not None and len(m.fence.inclusion_circles) == 1
+    assert m.slots is not None and dict((b, (a, lat)) for b, a, lat in m.slots)["usv2"] == (
+        -40.0,
+        20.0,
+    )
+    small = {"inclusion_circles": [{"center": [lat0, lon0], "radius_m": 2000.0}]}
+    refused = mission_request({**body, "fence": small}, fleet, "base", 2, 10.0)
+    assert isinstance(refused, str) and "path leaves the fence" in refused
+    stranger = mission_request({**body, "slots": {"usv9": [0, 0]}}, fleet, "base", 3, 10.0)
+    assert stranger == "fleet mission: slots must name exactly the fleet's boats"

@@ -240,3 +240,42 @@ def test_the_master_numbers_after_the_base_station_and_an_older_mission_is_answe
     ack = decode_ack(first.mission_ack)
     assert ack is not None and not ack.accepted and ack.reason == "older than fleet mission 301"
     assert _tick(boat, 20.3, peers=PeerInbox(missions=(old,))).mission_ack is None  # once
+
+
+def test_a_mission_may_bring_its_fence_and_slots_and_every_boat_takes_both(
+    tmp_path: Path,
+) -> None:
+    from onboard.core.fence import PlanZones, PolygonZone
+
+    cores = _fleet(tmp_path, turn_radius_m=400.0)
+    boat = cores["usv2"]
+    frame = boat.setup.frame
+    points = tuple(frame.to_geodetic(x, y) for x, y in DOGLEG)
+    corners = [(-2000.0, -1500.0), (-2000.0, 3000.0), (6000.0, 3000.0), (6000.0, -4500.0)]
+    box = PlanZones(
+        inclusion_polygons=(PolygonZone(tuple(frame.to_geodetic(*c) for c in corners)),)
+    )
+    slots = (("usv1", -60.0, 40.0), ("usv2", -30.0, 20.0), ("usv3", 0.0, 0.0))
+    doc = FleetMission("paper5", "base", 5, 12.0, points, "legs", 400.0, None, box, slots)
+    assert decode_mission(encode_mission(doc)) == doc
+    r = _tick(boat, 10.0, peers=PeerInbox(missions=(encode_mission(doc),)))
+    assert decode_ack(r.mission_ack).accepted  # type: ignore[union-attr]
+    _tick(boat, 12.0)
+    assert boat.coordinator is not None and boat.coordinator.member is not None
+    assert boat.coordinator.member.slot.lateral_m == 20.0 and boat.fence is not None
+    reference = boat.coordinator.reference
+    got, want = boat.autopilot.path.frame(1500.0), slot_path(reference, 20.0).frame(1500.0)
+    assert math.hypot(got.x_m - want.x_m, got.y_m - want.y_m) < 1e-6
+    # Slots for other boats than the fleet's, and a fence the new path leaves: refused.
+    wrong = FleetMission("paper5", "base", 6, 20.0, points, "legs", 400.0, None, None,
+                         (("usv1", 0.0, 10.0), ("usv9", 0.0, 0.0)))  # fmt: skip
+    r = _tick(boat, 13.0, peers=PeerInbox(missions=(encode_mission(wrong),)))
+    assert (
+        decode_ack(r.mission_ack).reason
+        == "fleet mission: slots must name exactly the fleet's boats"
+    )  # type: ignore[union-attr]
+    near = [(-2000.0, -500.0), (-2000.0, 3000.0), (1000.0, 3000.0), (1000.0, -500.0)]
+    small = PlanZones(inclusion_polygons=(PolygonZone(tuple(frame.to_geodetic(*c) for c in near)),))
+    leaves = FleetMission("paper5", "base", 7, 20.0, points, "legs", 400.0, None, small, None)
+    r = _tick(boat, 14.0, peers=PeerInbox(missions=(encode_mission(leaves),)))
+    assert "path leaves the fence" in decode_ack(r.mission_ack).reason  # type: ignore[union-attr]

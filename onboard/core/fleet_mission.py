@@ -13,7 +13,15 @@ Wire format (version 1), UTF-8 JSON of at most MAX_DOCUMENT_BYTES, on
 
     {"v": 1, "fleet": str, "origin": str, "id": int, "valid_from": float,
      "waypoints": [[lat_deg, lon_deg], ...], "kind": "legs"|"spline"|"line"|"auto",
-     "turn_radius_m": float, "speed_mps": float | null}
+     "turn_radius_m": float, "speed_mps": float | null,
+     "fence": null | {"inclusion_polygons": [[[lat, lon], ...], ...],
+                      "exclusion_polygons": [...],
+                      "inclusion_circles": [{"center": [lat, lon], "radius_m": r}, ...],
+                      "exclusion_circles": [...]},
+     "slots": null | {boat: [along_m, lateral_m], ...}}
+
+`fence` null keeps the fence in force (the fleet file's, or the last mission's) and `slots`
+null keeps the slots; given, they replace them at the same switch.
 
 and the answer of each boat, on `{prefix}/{fleet}/{boat}/mission-ack`::
 
@@ -37,7 +45,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from onboard.core.fence import AllowedArea
+from onboard.core.fence import (
+    AllowedArea,
+    CircleZone,
+    FenceConfig,
+    FenceError,
+    PlanZones,
+    PolygonZone,
+    build_area,
+)
 from onboard.core.formation import Slot, check_offsets_feasible
 from onboard.core.geo import LocalFrame
 from onboard.core.path import Path, PathSpec, build_path, slot_path
@@ -61,6 +77,11 @@ class FleetMission:
     kind: PathKind
     turn_radius_m: float
     speed_mps: float | None  # u_d from the switch on; None: the fleet file's
+    fence: PlanZones | None = None  # the fleet's fence from the switch on; None: kept
+    slots: tuple[tuple[str, float, float], ...] | None = None  # (boat, along, lateral); None: kept
+
+    def slot_map(self) -> dict[str, Slot] | None:
+        return None if self.slots is None else {b: Slot(a, lat) for b, a, lat in self.slots}
 
     def reference_spec(self, frame: LocalFrame) -> PathSpec:
         points = tuple(frame.to_ned(lat, lon) for lat, lon in self.waypoints)
@@ -85,11 +106,73 @@ def encode_mission(m: FleetMission) -> bytes:
         "v": DOCUMENT_VERSION, "fleet": m.fleet_id, "origin": m.origin, "id": m.mission_id,
         "valid_from": m.valid_from_fleet_s, "waypoints": [list(p) for p in m.waypoints],
         "kind": m.kind, "turn_radius_m": m.turn_radius_m, "speed_mps": m.speed_mps,
+        "fence": None if m.fence is None else _zones_json(m.fence),
+        "slots": None if m.slots is None else {b: [a, lat] for b, a, lat in m.slots},
     }  # fmt: skip
     data = json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
     if len(data) > MAX_DOCUMENT_BYTES:
         raise ValueError(f"mission document of {len(data)} bytes > {MAX_DOCUMENT_BYTES}")
     return data
+
+
+def _zones_json(z: PlanZones) -> dict[str, Any]:
+    def circles(cs: tuple[CircleZone, ...]) -> list[dict[str, Any]]:
+        return [{"center": list(c.center), "radius_m": c.radius_m} for c in cs]
+
+    return {
+        "inclusion_polygons": [[list(p) for p in poly.points] for poly in z.inclusion_polygons],
+        "exclusion_polygons": [[list(p) for p in poly.points] for poly in z.exclusion_polygons],
+        "inclusion_circles": circles(z.inclusion_circles),
+        "exclusion_circles": circles(z.exclusion_circles),
+    }
+
+
+def _latlon(p: Any) -> tuple[float, float] | None:
+    if not (isinstance(p, list) and len(p) == 2 and all(_finite(v) for v in p)):
+        return None
+    lat, lon = float(p[0]), float(p[1])
+    return (lat, lon) if -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 else None
+
+
+def _zones_of(d: Any) -> PlanZones | str:
+    """A document's fence, or why not (its geometry is judged later, by build_area)."""
+    if not isinstance(d, dict):
+        return "fence is not a mapping"
+    polys: dict[str, tuple[PolygonZone, ...]] = {}
+    for key in ("inclusion_polygons", "exclusion_polygons"):
+        out = []
+        for poly in d.get(key, []) if isinstance(d.get(key, []), list) else [None]:
+            pts = [_latlon(p) for p in poly] if isinstance(poly, list) else [None]
+            if not pts or any(p is None for p in pts) or len(pts) > 255:
+                return f"fence: a {key[:-1]} is not [[lat, lon], ...]"
+            out.append(PolygonZone(tuple(p for p in pts if p is not None)))
+        polys[key] = tuple(out)
+    circles: dict[str, tuple[CircleZone, ...]] = {}
+    for key in ("inclusion_circles", "exclusion_circles"):
+        cs = []
+        for c in d.get(key, []) if isinstance(d.get(key, []), list) else [None]:
+            center = _latlon(c.get("center")) if isinstance(c, dict) else None
+            radius: Any = c.get("radius_m") if isinstance(c, dict) else None
+            if center is None or not (_finite(radius) and 0.0 < float(radius) <= 1e6):
+                return f"fence: a {key[:-1]} is not {{center, radius_m}}"
+            cs.append(CircleZone(center, float(radius)))
+        circles[key] = tuple(cs)
+    return PlanZones(
+        polys["inclusion_polygons"], circles["inclusion_circles"],
+        polys["exclusion_polygons"], circles["exclusion_circles"],
+    )  # fmt: skip
+
+
+def _slots_of(d: Any) -> tuple[tuple[str, float, float], ...] | str:
+    if not isinstance(d, dict) or not d:
+        return "slots is not a mapping of boats"
+    out = []
+    for boat, v in d.items():
+        if not (isinstance(boat, str) and is_valid_id(boat) and isinstance(v, list)
+                and len(v) == 2 and all(_finite(x) and abs(x) <= 100_000 for x in v)):  # fmt: skip
+            return f"slots: {str(boat)[:20]!r} is not [along_m, lateral_m]"
+        out.append((boat, float(v[0]), float(v[1])))
+    return tuple(sorted(out))
 
 
 def _finite(value: Any) -> bool:
@@ -135,9 +218,15 @@ def decode_mission(payload: bytes | None) -> FleetMission | str:
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
             return "a waypoint is not a latitude/longitude"
         points.append((lat, lon))
+    fence = None if doc.get("fence") is None else _zones_of(doc["fence"])
+    if isinstance(fence, str):
+        return fence
+    slots = None if doc.get("slots") is None else _slots_of(doc["slots"])
+    if isinstance(slots, str):
+        return slots
     return FleetMission(
         fleet, origin, mission_id, float(doc["valid_from"]), tuple(points), kind,
-        float(doc["turn_radius_m"]), None if speed is None else float(speed),
+        float(doc["turn_radius_m"]), None if speed is None else float(speed), fence, slots,
     )  # fmt: skip
 
 
@@ -252,6 +341,8 @@ class FleetPlan:
     mission: FleetMission
     reference: Path
     own: MissionPlan
+    slots: Mapping[str, Slot]  # the formation's slots from the switch on
+    area: AllowedArea | None  # the fleet's allowed area from the switch on
 
 
 def fleet_plan(
@@ -260,15 +351,28 @@ def fleet_plan(
     slots: Mapping[str, Slot],
     boat_id: str,
     area: AllowedArea | None,
+    fence_cfg: FenceConfig | None = None,
 ) -> FleetPlan:
     """The document checked for this boat as a fleet file's path would be: the path's rules,
     every slot's offset feasible (so the formation can follow it at all), every slot's path
-    inside the fence; PlanRefusedError with the reason if not."""
+    inside the fence; with its own slots (the same boats) and fence (the fleet file's margin and
+    layers over the document's zones) where it gives them; PlanRefusedError with the reason if
+    not."""
     try:
         spec = m.reference_spec(frame)
         reference = build_path(spec)
     except ValueError as exc:
         raise PlanRefusedError(f"fleet mission: {exc}") from exc
+    new_slots = m.slot_map()
+    if new_slots is not None:
+        if set(new_slots) != set(slots):
+            raise PlanRefusedError("fleet mission: slots must name exactly the fleet's boats")
+        slots = new_slots
+    if m.fence is not None:
+        try:
+            area = build_area(fence_cfg or FenceConfig(), frame, m.fence)
+        except (ValueError, FenceError) as exc:
+            raise PlanRefusedError(f"fleet mission: {exc}") from exc
     problems = check_offsets_feasible(reference, slots)
     if problems:
         raise PlanRefusedError(f"fleet mission: {problems[0]}")
@@ -283,4 +387,4 @@ def fleet_plan(
         mission=None, path=own_path, return_path=slot_path(build_path(back), -lateral),
         waypoint_w=(),
     )  # fmt: skip
-    return FleetPlan(m, reference, own)
+    return FleetPlan(m, reference, own, slots, area)

@@ -52,7 +52,7 @@ from onboard.core.fleet_mission import (
     encode_mission,
     fleet_plan,
 )
-from onboard.core.formation import Slot
+from onboard.core.formation import FormationMember, Slot
 from onboard.core.geo import LocalFrame
 from onboard.core.operator import (
     MAV_CMD_DO_PAUSE_CONTINUE,
@@ -370,6 +370,7 @@ class OnboardCore:
         self._my_fleet_mission: FleetMission | None = None
         self.mission_acks: dict[tuple[int, str], MissionAck] = {}
         self.fleet_command_seen = -1
+        self.fleet_slots: Mapping[str, Slot] = setup.slots  # a fleet mission may change them
         self._refused_old: set[int] = set()  # older mission ids answered once
         self.fleet_stopped = False  # the base station's stop is in force: neutral, FC in HOLD
         self.fleet_mission_rejections: dict[str, int] = {}
@@ -544,7 +545,9 @@ class OnboardCore:
             )  # fmt: skip
             if doc.speed_mps is not None and not math.isfinite(doc.speed_mps):
                 doc = dataclasses.replace(doc, speed_mps=None)
-            fleet_plan(doc, setup.frame, setup.slots, setup.boat_id, self.fence_area)
+            fleet_plan(
+                doc, setup.frame, self.fleet_slots, setup.boat_id, self.fence_area, setup.fence
+            )
         except (PlanRefusedError, ValueError) as exc:
             # The fleet keeps the path it follows (the fleet file's, or the last mission).
             out.say(SEVERITY_WARNING, f"{one_line(exc)}; old one kept")
@@ -629,7 +632,9 @@ class OnboardCore:
             return  # a republication
         self.fleet_mission_seen = doc.mission_id
         try:
-            plan = fleet_plan(doc, setup.frame, setup.slots, setup.boat_id, self.fence_area)
+            plan = fleet_plan(
+                doc, setup.frame, self.fleet_slots, setup.boat_id, self.fence_area, setup.fence
+            )
         except PlanRefusedError as exc:
             out.mission_ack = encode_ack(
                 MissionAck(setup.fleet_id, setup.boat_id, doc.mission_id, False, str(exc))
@@ -655,6 +660,18 @@ class OnboardCore:
         self.operator.new_mission()
         if self.coordinator is not None:
             self.coordinator.set_reference(pending.reference)
+            member = self.coordinator.member
+            if member is not None and pending.slots != self.fleet_slots:
+                self.coordinator.member = FormationMember(
+                    member.boat_id, pending.slots, member.neighbours, member.cfg
+                )
+        self.fleet_slots = pending.slots
+        if pending.area is not self.fence_area:
+            self.fence_area = pending.area
+            self.fence = (
+                FenceGuard(pending.area, self.setup.fence) if pending.area is not None else None
+            )
+            self.fence_state = None
         if nav is not None and self.supervisor.engaged:
             self.autopilot.reset(nav)
         late = t_fleet_s - pending.mission.valid_from_fleet_s
