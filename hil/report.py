@@ -72,6 +72,7 @@ BENCH_RUNS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("bench.bench_onboard", ()),
     ("bench.bench_fleet", ()),
     ("bench.bench_separation", ()),
+    ("bench.bench_base", ()),
 )
 
 # ---------------------------------------------------------------------------- thresholds
