@@ -107,6 +107,7 @@ class BaseInbox:
     acks: tuple[tuple[str | None, bytes | None], ...] = ()
     missions: tuple[bytes | None, ...] = ()
     alive: tuple[tuple[str, bool], ...] = ()
+    mission_requests: int = 0  # boats that asked for the current mission (a late joiner)
 
 
 def mission_problem(fleet: BaseFleet, m: FleetMission) -> str | None:

@@ -94,7 +94,10 @@ class BaseStation:
         """Feed what the link received into the view; republish our mission when due. Returns
         the fleet time it ran at."""
         t = self.now()
-        self.view.ingest(self.link.take(), t)
+        inbox = self.link.take()
+        self.view.ingest(inbox, t)
+        if inbox.mission_requests:
+            self._last_republish_fleet_s = -math.inf  # a boat asked: answer now
         own = self.view.own_current_mission()
         if own is not None and t - self._last_republish_fleet_s >= REPUBLISH_PERIOD_S:
             if self.link.publish_mission(encode_mission(own)):

@@ -42,6 +42,7 @@ from onboard.io.peers import (
     event_key,
     mission_ack_key,
     mission_key,
+    mission_request_key,
     scaled_timing,
     state_key,
 )
@@ -103,6 +104,7 @@ class ZenohBaseLink:
             maxlen=queue_len
         )
         self._rx_missions: collections.deque[bytes | None] = collections.deque(maxlen=64)
+        self._rx_requests = 0  # boats that asked for the current mission
         self._rx_alive: collections.deque[tuple[str, bool]] = collections.deque(maxlen=queue_len)
         self._overflow_lock = threading.Lock()
         self._overflow = 0
@@ -133,6 +135,7 @@ class ZenohBaseLink:
                 (mission_ack_key(prefix, fleet, "*"), self._on_ack),
                 # Our own documents are recorded when sent, not looped back.
                 (self.mission_key, self._on_mission),
+                (mission_request_key(prefix, fleet), self._on_mission_request),
             ):
                 self._entities.append(
                     session.declare_subscriber(key, callback, allowed_origin=remote)
@@ -194,6 +197,10 @@ class ZenohBaseLink:
     def _on_ack(self, sample: zenoh.Sample) -> None:
         self._push(self._rx_acks, (str(sample.key_expr), _copy(sample, MAX_ACK_BYTES)))
 
+    def _on_mission_request(self, sample: zenoh.Sample) -> None:
+        with self._overflow_lock:
+            self._rx_requests += 1
+
     def _on_mission(self, sample: zenoh.Sample) -> None:
         self._push(self._rx_missions, _copy(sample, MAX_DOCUMENT_BYTES))
 
@@ -238,9 +245,10 @@ class ZenohBaseLink:
         self.counters["rx-mission"] += len(missions)
         with self._overflow_lock:
             overflow, self._overflow = self._overflow, 0
+            requests, self._rx_requests = self._rx_requests, 0
         if overflow:
             self.counters["queue-overflow"] += overflow
-        return BaseInbox(states, events, acks, missions, tuple(alive))
+        return BaseInbox(states, events, acks, missions, tuple(alive), requests)
 
     def _put(self, publisher: zenoh.Publisher | None, payload: bytes, what: str) -> bool:
         if publisher is None:

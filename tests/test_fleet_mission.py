@@ -279,3 +279,19 @@ def test_a_mission_may_bring_its_fence_and_slots_and_every_boat_takes_both(
     leaves = FleetMission("paper5", "base", 7, 20.0, points, "legs", 400.0, None, small, None)
     r = _tick(boat, 14.0, peers=PeerInbox(missions=(encode_mission(leaves),)))
     assert "path leaves the fence" in decode_ack(r.mission_ack).reason  # type: ignore[union-attr]
+
+
+def test_a_starting_boat_asks_for_the_current_mission_and_the_master_answers_at_once(
+    tmp_path: Path,
+) -> None:
+    cores = _fleet(tmp_path, turn_radius_m=400.0)
+    master, late = cores["usv1"], cores["usv3"]
+    r = _tick(
+        master, 10.0, plan_updates=(PlanUpdate("mission", _items(master.setup.frame, DOGLEG)),)
+    )
+    assert r.request_mission  # the master asks too, on its first tick
+    assert _tick(master, 10.5).fleet_mission is None  # the next republication is not due yet
+    first = _tick(late, 10.6)
+    assert first.request_mission and not _tick(late, 10.7).request_mission  # once
+    answer = _tick(master, 10.8, peers=PeerInbox(mission_requests=1))
+    assert answer.fleet_mission == r.fleet_mission

@@ -163,6 +163,8 @@ class Onboard:
             self.fleet.link.publish_mission(result.fleet_mission)
         if result.mission_ack is not None and self.fleet is not None:
             self.fleet.link.publish_mission_ack(result.mission_ack)
+        if result.request_mission and self.fleet is not None:
+            self.fleet.link.request_mission()
         if result.record is not None and self.recorder is not None:
             self.recorder.row(list(result.record))
 

@@ -35,6 +35,7 @@ class PeerInbox:
     missions: tuple[bytes | None, ...] = ()
     mission_acks: tuple[tuple[str | None, bytes | None], ...] = ()
     commands: tuple[bytes | None, ...] = ()  # fleet commands (the base station's)
+    mission_requests: int = 0  # boats that asked for the current fleet mission
 
 
 @dataclass

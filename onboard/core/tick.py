@@ -234,6 +234,7 @@ class TickResult:
     heartbeat_state: tuple[int, int] = (0, MAV_STATE_ACTIVE)
     fleet_mission: bytes | None = None  # the fleet mission document to publish (the master)
     mission_ack: bytes | None = None  # this boat's answer to a fleet mission
+    request_mission: bool = False  # ask for the fleet's current mission (a starting boat)
 
 
 def _nan_none(value: float | None) -> float:
@@ -295,6 +296,7 @@ class _Outbox:
     heartbeat_state: tuple[int, int] = (0, 4)
     fleet_mission: bytes | None = None
     mission_ack: bytes | None = None
+    request_mission: bool = False
 
     def say(self, severity: int, text: str, status: bool = True) -> None:
         """A log line, and the same as STATUSTEXT for any ground station."""
@@ -307,7 +309,7 @@ class _Outbox:
             self.command, self.heartbeat, self.mode_request, tuple(self.statustexts),
             tuple(self.named_values), int(now_s * 1000.0) & 0xFFFFFFFF, self.fleet_sample,
             self.record, tuple(self.log), tuple(self.command_acks), self.mission_reload,
-            self.heartbeat_state, self.fleet_mission, self.mission_ack,
+            self.heartbeat_state, self.fleet_mission, self.mission_ack, self.request_mission,
         )  # fmt: skip
 
 
@@ -372,6 +374,7 @@ class OnboardCore:
         self.fleet_command_seen = -1
         self.fleet_slots: Mapping[str, Slot] = setup.slots  # a fleet mission may change them
         self._refused_old: set[int] = set()  # older mission ids answered once
+        self._asked_mission = False
         self.fleet_stopped = False  # the base station's stop is in force: neutral, FC in HOLD
         self.fleet_mission_rejections: dict[str, int] = {}
         self.fc_outputs_neutral_ticks = 0  # ticks we commanded thrust the FC did not apply
@@ -387,6 +390,12 @@ class OnboardCore:
             self._take_plan(update, nav, now_s, t_fleet_s, out)
         if inp.peers is not None:
             self._hear_fleet_missions(inp.peers, out)
+            if inp.peers.mission_requests and self._my_fleet_mission is not None:
+                out.fleet_mission = encode_mission(self._my_fleet_mission)  # for the late boat
+        if (self.setup.mission_master or self.setup.base_station) and not self._asked_mission:
+            # A boat that starts asks for the fleet's current mission, not to wait for the
+            # next republication (docs/fleet.md).
+            self._asked_mission = out.request_mission = True
         self._switch_fleet_mission(now_s, t_fleet_s, nav, out)
         self._operate(inp.operator_commands, nav, out)
         u_mission = self.setup.mission_speed_at(t_fleet_s)

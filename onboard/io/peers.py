@@ -12,6 +12,7 @@ Key layout (`prefix` = `ZenohConfig.key_prefix`, default "usv"):
     {prefix}/{fleet}/mission        put: the fleet's mission document (the mission master)
     {prefix}/{fleet}/{boat}/mission-ack   put: that boat's answer to a mission or a command
     {prefix}/{fleet}/command        put: a fleet command (the base station)
+    {prefix}/{fleet}/mission-request   put: a starting boat asks for the current mission
     {prefix}/{fleet}/{boat}/event   put: one of that boat's STATUSTEXT-level events
 
 A boat subscribes to `{prefix}/{fleet}/*/state` (remote origin only: its own puts are not looped
@@ -88,6 +89,11 @@ def mission_key(prefix: str, fleet: str) -> str:
 
 def mission_ack_key(prefix: str, fleet: str, boat: str) -> str:
     return f"{prefix}/{fleet}/{boat}/mission-ack"
+
+
+def mission_request_key(prefix: str, fleet: str) -> str:
+    """A boat that starts asks on it for the fleet's current mission (any payload)."""
+    return f"{prefix}/{fleet}/mission-request"
 
 
 def command_key(prefix: str, fleet: str) -> str:
@@ -200,6 +206,7 @@ class FleetLink:
         self._rx_missions: collections.deque[bytes | None] = collections.deque(maxlen=16)
         self._rx_acks: collections.deque[tuple[str, bytes | None]] = collections.deque(maxlen=64)
         self._rx_commands: collections.deque[bytes | None] = collections.deque(maxlen=16)
+        self._rx_requests = 0  # mission requests heard (written by Zenoh's thread: += is enough)
         self._overflow_lock = threading.Lock()
         self._overflow = 0
         self._session: zenoh.Session | None = None
@@ -256,6 +263,12 @@ class FleetLink:
                     allowed_origin=zenoh.Locality.REMOTE,
                 )
             )  # fmt: skip
+            self._entities.append(
+                session.declare_subscriber(
+                    mission_request_key(prefix, fleet), self._on_mission_request,
+                    allowed_origin=zenoh.Locality.REMOTE,
+                )
+            )  # fmt: skip
         except BaseException:
             self.close()
             raise
@@ -305,6 +318,10 @@ class FleetLink:
     def _on_mission(self, sample: zenoh.Sample) -> None:
         payload = sample.payload
         self._rx_missions.append(payload.to_bytes() if len(payload) <= 16_384 else None)
+
+    def _on_mission_request(self, sample: zenoh.Sample) -> None:
+        with self._overflow_lock:
+            self._rx_requests += 1
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         payload = sample.payload
@@ -364,9 +381,11 @@ class FleetLink:
             key, payload = self._rx_acks.popleft()
             acks.append((self._boat_of(key, "/mission-ack"), payload))
         commands = tuple(self._rx_commands.popleft() for _ in range(len(self._rx_commands)))
+        with self._overflow_lock:
+            requests, self._rx_requests = self._rx_requests, 0
         self.counters["rx-mission"] += len(missions)
         self.counters["rx-command"] += len(commands)
-        return PeerInbox(tuple(states), tuple(alive), missions, tuple(acks), commands)
+        return PeerInbox(tuple(states), tuple(alive), missions, tuple(acks), commands, requests)
 
     def drain(self, now_fleet_s: float) -> int:
         """Validate everything queued since the last call into the table; returns how many."""
@@ -408,6 +427,10 @@ class FleetLink:
     def publish_mission(self, payload: bytes) -> None:
         """The fleet's mission document (onboard.core.fleet_mission), from the mission master."""
         self._put(mission_key(self.cfg.key_prefix, self.table.fleet_id), payload, "mission")
+
+    def request_mission(self) -> None:
+        """Ask the mission master and the base station for the fleet's current mission."""
+        self._put(mission_request_key(self.cfg.key_prefix, self.table.fleet_id), b"?", "request")
 
     def publish_event(self, payload: bytes) -> None:
         """One of this boat's events (onboard.core.fleet_mission.encode_event)."""
