@@ -32,12 +32,14 @@ from typing import Any
 from onboard.core.fc_mission import one_line
 from onboard.core.fence import AllowedArea, Circle, FenceConfig, Polygon
 from onboard.core.fleet_mission import (
+    BoatStatus,
     FleetCommand,
     FleetMission,
     PathKind,
     decode_ack,
     decode_event,
     decode_mission,
+    decode_status,
     fleet_plan,
 )
 from onboard.core.formation import Slot, has_spanning_tree
@@ -108,6 +110,7 @@ class BaseInbox:
     missions: tuple[bytes | None, ...] = ()
     alive: tuple[tuple[str, bool], ...] = ()
     mission_requests: int = 0  # boats that asked for the current mission (a late joiner)
+    statuses: tuple[tuple[str | None, bytes | None], ...] = ()
 
 
 def mission_problem(fleet: BaseFleet, m: FleetMission) -> str | None:
@@ -178,6 +181,7 @@ class _Boat:
     blind: bool = False
     reported_split: bool | None = None  # the boat's own "fleet: graph split/whole"
     operator: str | None = None  # the last fleet command it accepted
+    status: BoatStatus | None = None  # its newest status (state, fix, flight controller)
     cross_track_cache: tuple[tuple[int, int, int], float | None] | None = None
 
 
@@ -233,6 +237,7 @@ class FleetView:
             "event": collections.Counter(),
             "ack": collections.Counter(),
             "mission": collections.Counter(),
+            "status": collections.Counter(),
         }
         self.accepted: collections.Counter[str] = collections.Counter()
         self._boats = {b: _Boat() for b in fleet.boats}
@@ -261,6 +266,8 @@ class FleetView:
             self.offer_event(key_boat, payload, t_fleet_s)
         for key_boat, payload in inbox.acks:
             self.offer_ack(key_boat, payload, t_fleet_s)
+        for key_boat, payload in inbox.statuses:
+            self.offer_status(key_boat, payload)
 
     def set_alive(self, boat: str, up: bool) -> None:
         """A boat's liveliness token appeared or went; other ids are ignored."""
@@ -297,6 +304,19 @@ class FleetView:
     def _reject(self, channel: str, reason: str) -> str:
         self.rejections[channel][reason] += 1
         return reason
+
+    def offer_status(self, key_boat: str | None, payload: bytes | None) -> str | None:
+        """A boat's status: None if taken (the newest kept), else the reason (counted)."""
+        status = decode_status(payload)
+        if status is None:
+            return self._reject("status", "malformed")
+        if status.boat not in self._boats or status.boat != key_boat:
+            return self._reject("status", "wrong-boat")
+        held = self._boats[status.boat].status
+        if held is None or status.t_fleet_s >= held.t_fleet_s:
+            self._boats[status.boat].status = status
+        self.accepted["status"] += 1
+        return None
 
     def offer_event(
         self, key_boat: str | None, payload: bytes | None, t_fleet_s: float
@@ -648,6 +668,17 @@ class FleetView:
             "blind": b.blind,
             "reported_split": b.reported_split,
             "operator": b.operator,
+            "status": None
+            if b.status is None
+            else {
+                "state": b.status.state,
+                "reason": b.status.reason,
+                "fix_age_s": _r(b.status.fix_age_s, 2),
+                "fc_mode": b.status.fc_mode,
+                "fc_armed": b.status.fc_armed,
+                "fc_alive": b.status.fc_alive,
+                "age_s": _r(t_fleet_s - b.status.t_fleet_s, 2),
+            },
             "slot": None
             if slot is None
             else {"along_m": slot.along_m, "lateral_m": slot.lateral_m},

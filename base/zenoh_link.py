@@ -45,6 +45,7 @@ from onboard.io.peers import (
     mission_request_key,
     scaled_timing,
     state_key,
+    status_key,
 )
 from onboard.io.zenoh_config import ZenohConfig
 
@@ -105,6 +106,9 @@ class ZenohBaseLink:
         )
         self._rx_missions: collections.deque[bytes | None] = collections.deque(maxlen=64)
         self._rx_requests = 0  # boats that asked for the current mission
+        self._rx_statuses: collections.deque[tuple[str, bytes | None]] = collections.deque(
+            maxlen=queue_len
+        )
         self._rx_alive: collections.deque[tuple[str, bool]] = collections.deque(maxlen=queue_len)
         self._overflow_lock = threading.Lock()
         self._overflow = 0
@@ -136,6 +140,7 @@ class ZenohBaseLink:
                 # Our own documents are recorded when sent, not looped back.
                 (self.mission_key, self._on_mission),
                 (mission_request_key(prefix, fleet), self._on_mission_request),
+                (status_key(prefix, fleet, "*"), self._on_status),
             ):
                 self._entities.append(
                     session.declare_subscriber(key, callback, allowed_origin=remote)
@@ -197,6 +202,9 @@ class ZenohBaseLink:
     def _on_ack(self, sample: zenoh.Sample) -> None:
         self._push(self._rx_acks, (str(sample.key_expr), _copy(sample, MAX_ACK_BYTES)))
 
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        self._push(self._rx_statuses, (str(sample.key_expr), _copy(sample, 1024)))
+
     def _on_mission_request(self, sample: zenoh.Sample) -> None:
         with self._overflow_lock:
             self._rx_requests += 1
@@ -241,6 +249,7 @@ class ZenohBaseLink:
         states = self._keyed(self._rx_states, "/state", "state")
         events = self._keyed(self._rx_events, "/event", "event")
         acks = self._keyed(self._rx_acks, "/mission-ack", "ack")
+        statuses = self._keyed(self._rx_statuses, "/status", "status")
         missions = tuple(self._rx_missions.popleft() for _ in range(len(self._rx_missions)))
         self.counters["rx-mission"] += len(missions)
         with self._overflow_lock:
@@ -248,7 +257,7 @@ class ZenohBaseLink:
             requests, self._rx_requests = self._rx_requests, 0
         if overflow:
             self.counters["queue-overflow"] += overflow
-        return BaseInbox(states, events, acks, missions, tuple(alive), requests)
+        return BaseInbox(states, events, acks, missions, tuple(alive), requests, statuses)
 
     def _put(self, publisher: zenoh.Publisher | None, payload: bytes, what: str) -> bool:
         if publisher is None:

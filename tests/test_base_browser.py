@@ -112,6 +112,15 @@ def test_the_page_shows_the_fleet_and_sends_a_mission_every_boat_accepts(
             return len(rows) == 2 and all(a not in (None, "") and float(a) < 2.0 for a in ages)
 
         _wait("both boats with fresh samples", boats_fresh)
+
+        def own_status_shown() -> bool:
+            rows = driver.find_elements(By.CSS_SELECTOR, "#boats tr[data-boat]")
+            fixes = [r.get_attribute("data-fix-age-s") for r in rows]
+            return all(r.get_attribute("data-fc") == "MANUAL" for r in rows) and all(
+                f not in (None, "") and float(f) < 2.0 for f in fixes
+            )
+
+        _wait("each boat's own status: its fix and its FC", own_status_shown)
         _wait("the event log", lambda: len(driver.find_elements(By.CSS_SELECTOR, "#events li")))
         # A new reference: the same line, 30 m to starboard, entered as local metres.
         Select(driver.find_element(By.ID, "mission-frame")).select_by_value("local")

@@ -559,3 +559,20 @@ def test_a_mission_may_carry_a_new_fence_and_new_slots(fleet: BaseFleet) -> None
     assert isinstance(refused, str) and "path leaves the fence" in refused
     stranger = mission_request({**body, "slots": {"usv9": [0, 0]}}, fleet, "base", 3, 10.0)
     assert stranger == "fleet mission: slots must name exactly the fleet's boats"
+
+
+def test_a_boats_own_status_is_shown_newest_first_and_checked(fleet: BaseFleet) -> None:
+    from onboard.core.fleet_mission import BoatStatus, encode_status
+
+    view = FleetView(fleet, "base")
+    older = BoatStatus("usv1", 10.0, "active", "", 0.2, "MANUAL", True, True, 0.1, 5.1)
+    newer = BoatStatus(
+        "usv1", 11.0, "gnss-lost", "no fix yet", 3.5, "MANUAL", True, True, None, None
+    )
+    assert view.offer_status("usv1", encode_status(newer)) is None
+    assert view.offer_status("usv1", encode_status(older)) is None  # late: kept the newer
+    assert view.offer_status("usv2", encode_status(older)) == "wrong-boat"
+    assert view.offer_status("usv1", b"{") == "malformed"
+    row = next(b for b in view.snapshot(12.0)["boats"] if b["id"] == "usv1")
+    assert row["status"]["state"] == "gnss-lost" and row["status"]["fix_age_s"] == 3.5
+    assert row["status"]["fc_mode"] == "MANUAL" and row["status"]["age_s"] == 1.0

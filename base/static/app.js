@@ -291,7 +291,7 @@
       if (!row) {
         row = document.createElement("tr");
         row.dataset.boat = b.id;
-        for (let k = 0; k < 10; k++) row.appendChild(document.createElement("td"));
+        for (let k = 0; k < 12; k++) row.appendChild(document.createElement("td"));
         row.children[0].style.color = state.colour[b.id] || "";
         body.appendChild(row);
       }
@@ -316,6 +316,14 @@
       cell(row, 9, [f.engaged ? "E" : "", f.failsafe ? "F" : "", f.fence_hold ? "H" : "",
                     f.fallback ? "U" : "", f.path_complete ? "C" : ""].join(""),
            "E engaged, F failsafe, H fence hold, U fallback u_c = u_d, C path complete");
+      // The boat's own status (once a second): its fix and its flight controller.
+      const s = b.status;
+      cell(row, 10, s ? fmt(s.fix_age_s, 1) : "", s ? `status ${fmt(s.age_s, 1)} s old` : "");
+      cell(row, 11, !s ? "" : !s.fc_alive ? "no FC"
+        : `${s.fc_mode || "?"}${s.fc_armed === false ? " disarmed" : s.fc_armed ? " armed" : ""}`,
+           s && s.reason ? `${s.state}: ${s.reason}` : "");
+      row.dataset.fixAgeS = s && s.fix_age_s !== null ? String(s.fix_age_s) : "";
+      row.dataset.fc = s ? String(s.fc_mode) : "";
       row.className = b.state.replace(/\s+/g, "-");
     }
     const spread = snap.along_track_spread_m;

@@ -165,6 +165,8 @@ class Onboard:
             self.fleet.link.publish_mission_ack(result.mission_ack)
         if result.request_mission and self.fleet is not None:
             self.fleet.link.request_mission()
+        if result.boat_status is not None and self.fleet is not None:
+            self.fleet.link.publish_status(result.boat_status)
         if result.record is not None and self.recorder is not None:
             self.recorder.row(list(result.record))
 

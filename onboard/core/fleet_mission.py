@@ -308,6 +308,67 @@ def decode_event(payload: bytes | None) -> FleetEvent | None:
     return FleetEvent(boat, float(d["t"]), sev, text)
 
 
+@dataclass(frozen=True, slots=True)
+class BoatStatus:
+    """What a boat says of itself once a second for a base station, on
+    `{prefix}/{fleet}/{boat}/status`: its state and why, its fix's age, its flight controller
+    (mode, armed, heard), cross-track and speed reference. JSON: {"v": 1, "boat", "t", "state",
+    "reason", "fix_age_s", "fc_mode", "fc_armed", "fc_alive", "xte_m", "u_ref_mps"} (null where
+    unknown)."""
+
+    boat: str
+    t_fleet_s: float
+    state: str
+    reason: str
+    fix_age_s: float | None
+    fc_mode: str | None
+    fc_armed: bool | None
+    fc_alive: bool
+    xte_m: float | None
+    u_ref_mps: float | None
+
+
+def encode_status(s: BoatStatus) -> bytes:
+    def num(v: float | None) -> float | None:
+        return None if v is None or not math.isfinite(v) else round(v, 3)
+
+    doc = {"v": DOCUMENT_VERSION, "boat": s.boat, "t": s.t_fleet_s, "state": s.state,
+           "reason": s.reason[:120], "fix_age_s": num(s.fix_age_s), "fc_mode": s.fc_mode,
+           "fc_armed": s.fc_armed, "fc_alive": s.fc_alive, "xte_m": num(s.xte_m),
+           "u_ref_mps": num(s.u_ref_mps)}  # fmt: skip
+    return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
+
+
+def decode_status(payload: bytes | None) -> BoatStatus | None:
+    """A status, or None when it is not one. Never raises."""
+    if payload is None or len(payload) > 1024:
+        return None
+    try:
+        d = json.loads(payload.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return None
+    if not (isinstance(d, dict) and d.get("v") == DOCUMENT_VERSION):
+        return None
+
+    def opt_num(v: Any) -> float | None:
+        return float(v) if _finite(v) else None
+
+    boat, t, state, reason = d.get("boat"), d.get("t"), d.get("state"), d.get("reason")
+    fc_mode, armed, alive = d.get("fc_mode"), d.get("fc_armed"), d.get("fc_alive")
+    fields_ok = (
+        isinstance(boat, str) and is_valid_id(boat) and _finite(t) and isinstance(state, str)
+        and isinstance(reason, str) and (fc_mode is None or isinstance(fc_mode, str))
+        and (armed is None or isinstance(armed, bool)) and isinstance(alive, bool)
+    )  # fmt: skip
+    if not fields_ok:
+        return None
+    return BoatStatus(
+        str(boat), float(d["t"]), str(state)[:40], str(reason)[:120],
+        opt_num(d.get("fix_age_s")), None if fc_mode is None else str(fc_mode)[:20], armed,
+        bool(alive), opt_num(d.get("xte_m")), opt_num(d.get("u_ref_mps")),
+    )  # fmt: skip
+
+
 def encode_ack(a: MissionAck) -> bytes:
     doc = {"v": DOCUMENT_VERSION, "fleet": a.fleet_id, "boat": a.boat, "id": a.mission_id,
            "accepted": a.accepted, "reason": a.reason[:200], "of": a.of}  # fmt: skip

@@ -42,6 +42,7 @@ from onboard.core.fence import (
     fence_input,
 )
 from onboard.core.fleet_mission import (
+    BoatStatus,
     FleetMission,
     FleetPlan,
     MissionAck,
@@ -50,6 +51,7 @@ from onboard.core.fleet_mission import (
     decode_mission,
     encode_ack,
     encode_mission,
+    encode_status,
     fleet_plan,
 )
 from onboard.core.formation import FormationMember, Slot
@@ -235,6 +237,7 @@ class TickResult:
     fleet_mission: bytes | None = None  # the fleet mission document to publish (the master)
     mission_ack: bytes | None = None  # this boat's answer to a fleet mission
     request_mission: bool = False  # ask for the fleet's current mission (a starting boat)
+    boat_status: bytes | None = None  # this boat's status for a base station, once a second
 
 
 def _nan_none(value: float | None) -> float:
@@ -297,6 +300,7 @@ class _Outbox:
     fleet_mission: bytes | None = None
     mission_ack: bytes | None = None
     request_mission: bool = False
+    boat_status: bytes | None = None
 
     def say(self, severity: int, text: str, status: bool = True) -> None:
         """A log line, and the same as STATUSTEXT for any ground station."""
@@ -310,6 +314,7 @@ class _Outbox:
             tuple(self.named_values), int(now_s * 1000.0) & 0xFFFFFFFF, self.fleet_sample,
             self.record, tuple(self.log), tuple(self.command_acks), self.mission_reload,
             self.heartbeat_state, self.fleet_mission, self.mission_ack, self.request_mission,
+            self.boat_status,
         )  # fmt: skip
 
 
@@ -481,6 +486,16 @@ class OnboardCore:
         ):
             out.fleet_sample = self.coordinator.sample(t_fleet_s, nav, self._status_flags())
         self._report(now_s, control, out)
+        if self.coordinator is not None and self.schedule.due("boat-status", t_fleet_s, 1.0):
+            c = control
+            status = BoatStatus(
+                self.setup.boat_id, t_fleet_s, self.supervisor.mode.value,
+                "" if self.supervisor.engaged else self.supervisor.reason,
+                None if self.last_fix_s is None else now_s - self.last_fix_s,
+                None if inp.fc_mode is None else rover_mode_name(inp.fc_mode), inp.fc_armed,
+                inp.fc_alive, None if c is None else c.y_e_m, None if c is None else c.u_ref_mps,
+            )  # fmt: skip
+            out.boat_status = encode_status(status)
         if self.setup.record:
             out.record = self._record_row(inp, nav, control, throttle, steering)
         return out.freeze(now_s)

@@ -13,6 +13,7 @@ Key layout (`prefix` = `ZenohConfig.key_prefix`, default "usv"):
     {prefix}/{fleet}/{boat}/mission-ack   put: that boat's answer to a mission or a command
     {prefix}/{fleet}/command        put: a fleet command (the base station)
     {prefix}/{fleet}/mission-request   put: a starting boat asks for the current mission
+    {prefix}/{fleet}/{boat}/status  put: once a second, the boat's state, fix and FC for a base
     {prefix}/{fleet}/{boat}/event   put: one of that boat's STATUSTEXT-level events
 
 A boat subscribes to `{prefix}/{fleet}/*/state` (remote origin only: its own puts are not looped
@@ -89,6 +90,10 @@ def mission_key(prefix: str, fleet: str) -> str:
 
 def mission_ack_key(prefix: str, fleet: str, boat: str) -> str:
     return f"{prefix}/{fleet}/{boat}/mission-ack"
+
+
+def status_key(prefix: str, fleet: str, boat: str) -> str:
+    return f"{prefix}/{fleet}/{boat}/status"
 
 
 def mission_request_key(prefix: str, fleet: str) -> str:
@@ -431,6 +436,11 @@ class FleetLink:
     def request_mission(self) -> None:
         """Ask the mission master and the base station for the fleet's current mission."""
         self._put(mission_request_key(self.cfg.key_prefix, self.table.fleet_id), b"?", "request")
+
+    def publish_status(self, payload: bytes) -> None:
+        """This boat's status (onboard.core.fleet_mission.encode_status), for a base station."""
+        key = status_key(self.cfg.key_prefix, self.table.fleet_id, self.table.self_id)
+        self._put(key, payload, "status")
 
     def publish_event(self, payload: bytes) -> None:
         """One of this boat's events (onboard.core.fleet_mission.encode_event)."""
