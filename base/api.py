@@ -134,9 +134,17 @@ def mission_document(
         raw = json.loads(encode_mission(m))
     except ValueError as exc:
         return one_line(exc)
-    for key in ("fence", "slots"):
+    for key in ("fence", "slots", "speed_schedule"):
         if body.get(key) is not None:
             raw[key] = body[key]
+    relative = body.get("speed_schedule_after_switch")
+    if relative is not None:
+        # The page's schedule counts from the switch; the document's is in fleet time.
+        if not (isinstance(relative, list) and all(
+            isinstance(p, list) and len(p) == 2 and all(_finite(v) for v in p) for p in relative
+        )):  # fmt: skip
+            return "speed_schedule_after_switch: [[s after the switch, m/s], ...]"
+        raw["speed_schedule"] = [[m.valid_from_fleet_s + p[0], p[1]] for p in relative]
     try:
         data = json.dumps(raw, allow_nan=False).encode()
     except ValueError as exc:

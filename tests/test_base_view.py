@@ -576,3 +576,15 @@ def test_a_boats_own_status_is_shown_newest_first_and_checked(fleet: BaseFleet) 
     row = next(b for b in view.snapshot(12.0)["boats"] if b["id"] == "usv1")
     assert row["status"]["state"] == "gnss-lost" and row["status"]["fix_age_s"] == 3.5
     assert row["status"]["fc_mode"] == "MANUAL" and row["status"]["age_s"] == 1.0
+
+
+def test_a_speed_schedule_counts_from_the_switch(fleet: BaseFleet) -> None:
+    body = {"frame": "local", "waypoints": DOGLEG, "turn_radius_m": 400.0,
+            "speed_schedule_after_switch": [[0, 4.0], [120, 3.0]]}  # fmt: skip
+    m = mission_request(body, fleet, "base", 1, 100.0)
+    assert not isinstance(m, str), m
+    lead = fleet.mission_lead_s
+    assert m.speed_schedule == ((100.0 + lead, 4.0), (220.0 + lead, 3.0))
+    bad = mission_request({**body, "speed_schedule_after_switch": [[0, 4.0], [-5, 3.0]]},
+                          fleet, "base", 1, 100.0)  # fmt: skip
+    assert isinstance(bad, str) and bad.startswith("speed_schedule:")

@@ -295,3 +295,19 @@ def test_a_starting_boat_asks_for_the_current_mission_and_the_master_answers_at_
     assert first.request_mission and not _tick(late, 10.7).request_mission  # once
     answer = _tick(master, 10.8, peers=PeerInbox(mission_requests=1))
     assert answer.fleet_mission == r.fleet_mission
+
+
+def test_a_speed_schedule_changes_every_boats_speed_at_the_same_fleet_times() -> None:
+    points = ((35.7, 120.1), (35.8, 120.2))
+    doc = FleetMission("paper5", "base", 1, 100.0, points, "legs", 400.0, 4.0,
+                       speed_schedule=((200.0, 4.0), (260.0, 2.0)))  # fmt: skip
+    back = decode_mission(encode_mission(doc))
+    assert back == doc and isinstance(back, FleetMission)
+    assert [back.speed_at(t, 5.14) for t in (150.0, 230.0, 300.0)] == [4.0, 3.0, 2.0]
+    assert (
+        FleetMission("paper5", "base", 1, 0.0, points, "legs", 400.0, None).speed_at(0.0, 5.14)
+        == 5.14
+    )
+    for bad in ([[10.0, 4.0], [5.0, 3.0]], [[10.0, 0.0]], [], "fast"):
+        raw = {**json.loads(encode_mission(doc)), "speed_schedule": bad}
+        assert str(decode_mission(json.dumps(raw).encode())).startswith("speed_schedule:")

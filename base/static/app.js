@@ -500,6 +500,15 @@
     const body = { frame: $("mission-frame").value, waypoints: parsed.points };
     const speed = $("mission-speed").value.trim();
     if (speed) body.speed_mps = Number(speed);
+    // "s after the switch, m/s" pairs: every boat changes speed at the same fleet times.
+    const schedule = $("mission-speed-schedule").value.trim();
+    if (schedule) {
+      const pairs = schedule.split(";").map((p) => p.split(",").map((v) => Number(v.trim())));
+      if (pairs.some((p) => p.length !== 2 || p.some((v) => !Number.isFinite(v)))) {
+        return { error: "schedule: 's after the switch, m/s' pairs separated by ';'" };
+      }
+      body.speed_schedule_after_switch = pairs;
+    }
     const kind = $("mission-kind").value;
     if (kind) body.kind = kind;
     const radius = $("mission-turn-radius").value.trim();
@@ -618,7 +627,8 @@
   function installEditor() {
     $("mission-form").addEventListener("submit", send);
     $("mission-waypoints").addEventListener("input", scheduleCheck);
-    for (const id of ["mission-speed", "mission-kind", "mission-turn-radius"]) {
+    for (const id of ["mission-speed", "mission-speed-schedule", "mission-kind",
+                      "mission-turn-radius"]) {
       $(id).addEventListener("change", scheduleCheck);
     }
     $("mission-frame").addEventListener("change", changeFrame);

@@ -18,10 +18,14 @@ Wire format (version 1), UTF-8 JSON of at most MAX_DOCUMENT_BYTES, on
                       "exclusion_polygons": [...],
                       "inclusion_circles": [{"center": [lat, lon], "radius_m": r}, ...],
                       "exclusion_circles": [...]},
-     "slots": null | {boat: [along_m, lateral_m], ...}}
+     "slots": null | {boat: [along_m, lateral_m], ...},
+     "speed_schedule": null | [[t_fleet_s, speed_mps], ...]}
 
 `fence` null keeps the fence in force (the fleet file's, or the last mission's) and `slots`
-null keeps the slots; given, they replace them at the same switch.
+null keeps the slots; given, they replace them at the same switch. `speed_schedule` (times
+increasing, piecewise linear, held before the first and after the last) sets u_d by fleet time
+from the switch on, so that every boat changes speed at the same moment; it overrides
+`speed_mps`.
 
 and the answer of each boat, on `{prefix}/{fleet}/{boat}/mission-ack`::
 
@@ -39,6 +43,7 @@ Pure: bytes in, a document or a one-line reason out; no clock, no I/O.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Mapping
@@ -79,6 +84,20 @@ class FleetMission:
     speed_mps: float | None  # u_d from the switch on; None: the fleet file's
     fence: PlanZones | None = None  # the fleet's fence from the switch on; None: kept
     slots: tuple[tuple[str, float, float], ...] | None = None  # (boat, along, lateral); None: kept
+    speed_schedule: tuple[tuple[float, float], ...] | None = None  # (fleet s, m/s); None: none
+
+    def speed_at(self, t_fleet_s: float, default_mps: float) -> float:
+        """u_d at a fleet time: the schedule's (linear between its points), else speed_mps,
+        else the default."""
+        pts = self.speed_schedule
+        if not pts:
+            return default_mps if self.speed_mps is None else self.speed_mps
+        if t_fleet_s <= pts[0][0]:
+            return pts[0][1]
+        for (t0, u0), (t1, u1) in itertools.pairwise(pts):
+            if t_fleet_s <= t1:
+                return u0 + (u1 - u0) * (t_fleet_s - t0) / (t1 - t0)
+        return pts[-1][1]
 
     def slot_map(self) -> dict[str, Slot] | None:
         return None if self.slots is None else {b: Slot(a, lat) for b, a, lat in self.slots}
@@ -108,6 +127,7 @@ def encode_mission(m: FleetMission) -> bytes:
         "kind": m.kind, "turn_radius_m": m.turn_radius_m, "speed_mps": m.speed_mps,
         "fence": None if m.fence is None else _zones_json(m.fence),
         "slots": None if m.slots is None else {b: [a, lat] for b, a, lat in m.slots},
+        "speed_schedule": None if m.speed_schedule is None else [list(p) for p in m.speed_schedule],
     }  # fmt: skip
     data = json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
     if len(data) > MAX_DOCUMENT_BYTES:
@@ -175,6 +195,21 @@ def _slots_of(d: Any) -> tuple[tuple[str, float, float], ...] | str:
     return tuple(sorted(out))
 
 
+def _schedule_of(d: Any) -> tuple[tuple[float, float], ...] | str:
+    bad = "speed_schedule: [[fleet s, m/s], ...], times increasing, speeds in (0, 30]"
+    if not isinstance(d, list) or not 1 <= len(d) <= 100:
+        return bad
+    pts = []
+    for p in d:
+        if not (isinstance(p, list) and len(p) == 2 and _finite(p[0]) and _finite(p[1])
+                and 0.0 < float(p[1]) <= 30.0):  # fmt: skip
+            return bad
+        pts.append((float(p[0]), float(p[1])))
+    if any(b[0] <= a[0] for a, b in itertools.pairwise(pts)):
+        return bad
+    return tuple(pts)
+
+
 def _finite(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -224,9 +259,13 @@ def decode_mission(payload: bytes | None) -> FleetMission | str:
     slots = None if doc.get("slots") is None else _slots_of(doc["slots"])
     if isinstance(slots, str):
         return slots
+    schedule = None if doc.get("speed_schedule") is None else _schedule_of(doc["speed_schedule"])
+    if isinstance(schedule, str):
+        return schedule
     return FleetMission(
         fleet, origin, mission_id, float(doc["valid_from"]), tuple(points), kind,
         float(doc["turn_radius_m"]), None if speed is None else float(speed), fence, slots,
+        schedule,
     )  # fmt: skip
 
 

@@ -407,8 +407,8 @@ class OnboardCore:
         if self.plan is not None and not self.operator.returning:
             # The mission's speed changes are placed along its path, not the way back.
             u_mission = self.plan.speed_at(self.autopilot.w, u_mission)
-        if self.fleet_mission is not None and self.fleet_mission.speed_mps is not None:
-            u_mission = self.fleet_mission.speed_mps
+        if self.fleet_mission is not None:
+            u_mission = self.fleet_mission.speed_at(t_fleet_s, u_mission)
         if self._my_fleet_mission is not None and self.schedule.due(
             "fleet-mission", t_fleet_s, FLEET_MISSION_REPUBLISH_S
         ):
