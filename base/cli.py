@@ -95,6 +95,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--speed", type=_positive, default=None,
                    help="the rig's speed factor for Zenoh's wall-time lease (default: the "
                         "clock file's, else 1)")  # fmt: skip
+    p.add_argument(
+        "--tiles",
+        default="",
+        help="optional map tiles under the map: a URL template with {z}, {x}, {y} (Web "
+        "Mercator, e.g. a tile server on the boat's network); none by default",
+    )
     p.add_argument("--verbose", action="store_true", help="log every request")
     return p.parse_args(argv)
 
@@ -175,7 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"usv-base: zenoh: {exc}", file=sys.stderr)
             return 1
         print(_describe(fleet, link, zcfg), flush=True)
-        station = BaseStation(fleet, link, clock, base_id)
+        station = BaseStation(fleet, link, clock, base_id, args.tiles)
         asyncio.run(_run(station, args.listen, quiet=not args.verbose))
     except OSError as exc:  # the address is taken, or Zenoh cannot listen
         print(f"usv-base: {exc}", file=sys.stderr)

@@ -241,6 +241,9 @@ class FleetView:
         }
         self.accepted: collections.Counter[str] = collections.Counter()
         self._boats = {b: _Boat() for b in fleet.boats}
+        # An optional map-tile URL template ({z}/{x}/{y}, Web Mercator) drawn under the map; the
+        # page needs none (no tile server at sea), and loads none without it.
+        self.tiles_url = ""
         self._events: collections.deque[_Event] = collections.deque(maxlen=EVENTS_KEPT)
         self._event_n = 0
         self._acks: collections.OrderedDict[tuple[str, int], _AckEntry] = collections.OrderedDict()
@@ -819,6 +822,7 @@ class FleetView:
                 "mission_lead_s": f.mission_lead_s,
                 "stale_after_s": f.stale_after_s,
                 "datum": {"lat0_deg": f.frame.datum.lat0_deg, "lon0_deg": f.frame.datum.lon0_deg},
+                "tiles_url": self.tiles_url,
                 "path_kind": f.path_kind,
                 "turn_radius_m": f.turn_radius_m,
                 "speed_mps": f.speed_mps,

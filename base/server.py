@@ -78,9 +78,12 @@ Checked = tuple[FleetMission | str, str | None, float]
 class BaseStation:
     """The view, the link, the clock and the base's id, and the work behind each request."""
 
-    def __init__(self, fleet: BaseFleet, link: Link, clock: FleetClock, base_id: str) -> None:
+    def __init__(
+        self, fleet: BaseFleet, link: Link, clock: FleetClock, base_id: str, tiles_url: str = ""
+    ) -> None:
         self.fleet = fleet
         self.view = FleetView(fleet, base_id)
+        self.view.tiles_url = tiles_url
         self.link = link
         self.clock = clock
         self.base_id = base_id

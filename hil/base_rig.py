@@ -51,6 +51,7 @@ class BaseRun:
             sys.executable, "-m", "base.cli", "--fleet", str(fleet_file),
             "--listen", f"127.0.0.1:{port}", "--id", spec.id, "--clock", str(clock_path),
             "--speed", str(speed_factor), "--zenoh-connect", ",".join(connect),
+            *(["--tiles", spec.tiles_url] if spec.tiles_url else []),
         ]  # fmt: skip
         self.child = Child("base", argv, out_dir / "base.log")
         self.actions: list[dict[str, Any]] = []

@@ -48,6 +48,7 @@ class BaseSpec:
     process_faults: tuple[BaseFault, ...] = ()
     # How long after an action the rig waits for every boat's answer (simulated s).
     ack_window_s: float = num(default=10.0, gt=0.0, max=120.0, unit="s")
+    tiles_url: str = ""  # usv-base --tiles: an optional map-tile URL template for the page
     labels: tuple[str, ...] = field(default=(), init=False)
 
     def __post_init__(self) -> None:

@@ -36,7 +36,10 @@ def _scenario(tmp: Path) -> Path:
     """base-station.yaml cut to two boats (apex and its starboard neighbour), 240 s, no
     scheduled actions: the browser is the operator."""
     base, _ = load_scenario(SCENARIO)
-    doc = deep_merge(base, {"duration_s": 240, "base": {"actions": [], "process_faults": []}})
+    # A tile URL nobody serves: the page places the tiles all the same (none load).
+    tiles = "http://127.0.0.1:9/{z}/{x}/{y}.png"
+    doc = deep_merge(base, {"duration_s": 240, "base": {"actions": [], "process_faults": [],
+                                                        "tiles_url": tiles}})  # fmt: skip
     doc["vessel"] = str((SCENARIO.parent / base["vessel"]).resolve())
     doc["boats"] = {b: doc["boats"][b] for b in ("usv2", "usv3")}
     doc["formation"]["slots"] = {b: doc["formation"]["slots"][b] for b in ("usv2", "usv3")}
@@ -122,6 +125,8 @@ def test_the_page_shows_the_fleet_and_sends_a_mission_every_boat_accepts(
 
         _wait("each boat's own status: its fix and its FC", own_status_shown)
         _wait("the event log", lambda: len(driver.find_elements(By.CSS_SELECTOR, "#events li")))
+        tiles = driver.find_elements(By.CSS_SELECTOR, "#layer-tiles image")
+        assert tiles and "/{z}/" not in (tiles[0].get_attribute("href") or "/{z}/")
         # A new reference: the same line, 30 m to starboard, entered as local metres.
         Select(driver.find_element(By.ID, "mission-frame")).select_by_value("local")
         box = driver.find_element(By.ID, "mission-waypoints")

@@ -242,9 +242,50 @@
 
   // ------------------------------------------------------------------ the live part
 
+  // Optional map tiles (usv-base --tiles URL): Web Mercator tiles placed by their corners in
+  // local metres (north = (lat - lat0) R, east = (lon - lon0) R cos lat0: the plane tangent at
+  // the datum, ample for a picture under the boats); none without a URL.
+  const EARTH_R = 6378137.0;
+  function drawTiles(snap) {
+    const layer = $("layer-tiles");
+    const url = snap.fleet.tiles_url;
+    if (!url || !state.view) { clear(layer); return; }
+    const lat0 = snap.fleet.datum.lat0_deg, lon0 = snap.fleet.datum.lon0_deg;
+    const rad = Math.PI / 180;
+    const v = state.view;  // SVG: x east, y = -north
+    const toLat = (north) => lat0 + north / EARTH_R / rad;
+    const toLon = (east) => lon0 + east / (EARTH_R * Math.cos(lat0 * rad)) / rad;
+    const widthDeg = toLon(v.x + v.w) - toLon(v.x);
+    const z = Math.max(0, Math.min(19, Math.round(Math.log2(360 / Math.max(widthDeg, 1e-9) * 4))));
+    const n = Math.pow(2, z);
+    const tileX = (lon) => Math.floor(((lon + 180) / 360) * n);
+    const tileY = (lat) => Math.floor(((1 - Math.log(Math.tan(lat * rad) + 1 / Math.cos(lat * rad)) / Math.PI) / 2) * n);
+    const lonOf = (x) => (x / n) * 360 - 180;
+    const latOf = (y) => Math.atan(Math.sinh(Math.PI * (1 - (2 * y) / n))) / rad;
+    const north = (lat) => (lat - lat0) * rad * EARTH_R;
+    const east = (lon) => (lon - lon0) * rad * EARTH_R * Math.cos(lat0 * rad);
+    const x0 = tileX(toLon(v.x)), x1 = tileX(toLon(v.x + v.w));
+    const y0 = tileY(toLat(-v.y)), y1 = tileY(toLat(-(v.y + v.h)));
+    const key = `${url}|${z}|${x0}|${x1}|${y0}|${y1}`;
+    if (layer.dataset.key === key) return;
+    layer.dataset.key = key;
+    clear(layer);
+    if ((x1 - x0 + 1) * (y1 - y0 + 1) > 64) return;  // zoomed out too far: no tiles
+    for (let tx = x0; tx <= x1; tx++) {
+      for (let ty = y0; ty <= y1; ty++) {
+        const left = east(lonOf(tx)), right = east(lonOf(tx + 1));
+        const top = -north(latOf(ty)), bottom = -north(latOf(ty + 1));
+        el("image", { href: url.replace("{z}", z).replace("{x}", tx).replace("{y}", ty),
+                      x: left, y: top, width: right - left, height: bottom - top,
+                      preserveAspectRatio: "none", class: "tile" }, layer);
+      }
+    }
+  }
+
   function drawDynamic() {
     const snap = state.snap;
     if (!snap || !state.view) return;
+    drawTiles(snap);
     const mpp = metresPerPixel();
     const tracks = $("layer-tracks");
     const boats = $("layer-boats");
