@@ -35,6 +35,7 @@ from onboard.core.fleet_mission import (
     PathKind,
     decode_mission,
     encode_mission,
+    zones_document,
 )
 from onboard.core.path import build_path, slot_path
 
@@ -280,6 +281,7 @@ def _qgc_plan(doc: Mapping[str, Any], text: str, fleet: BaseFleet) -> dict[str, 
     if later:
         notes.append("speed changes after the first waypoint are left out: a fleet mission has one")
     fence = None
+    fence_document: dict[str, Any] | None = None
     geofence = doc.get("geoFence")
     if isinstance(geofence, dict) and (geofence.get("polygons") or geofence.get("circles")):
         try:
@@ -288,15 +290,14 @@ def _qgc_plan(doc: Mapping[str, Any], text: str, fleet: BaseFleet) -> dict[str, 
         except FenceError as exc:
             return f"plan: fence: {one_line(exc)}"
         fence = _zones_json(zones, fleet)
-        notes.append(
-            "the plan's fence is shown only: a fleet mission carries no fence, the boats keep the "
-            "fleet file's"
-        )
+        fence_document = zones_document(zones)
+        notes.append("the plan has a fence: tick 'send the plan's fence' to make it the fleet's")
     return {
         "source": "qgc-plan",
         "waypoints": [list(p) for p in fc.geodetic_waypoints],
         "speed_mps": None if not math.isfinite(speed) else speed,
         "fence": fence,
+        "fence_document": fence_document,
         "notes": notes,
     }
 
@@ -350,5 +351,6 @@ def plan_import(text: str, fleet: BaseFleet) -> dict[str, Any] | str:
         if isinstance(line, str):
             return line
         return {"source": "geojson", "waypoints": line, "speed_mps": None, "fence": None,
+                "fence_document": None,
                 "notes": []}  # fmt: skip
     return "neither a QGroundControl .plan (fileType Plan) nor GeoJSON"

@@ -7,6 +7,7 @@ screenshot is saved with the run's output (docs/base-station.md)."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import shutil
@@ -58,6 +59,31 @@ def _wait(what: str, cond: Callable[[], Any], timeout_s: float = WALL_TIMEOUT_S)
                 return value
         assert time.monotonic() < deadline, f"not within {timeout_s} s: {what}"
         time.sleep(0.1)
+
+
+def _plan() -> dict[str, Any]:
+    """A QGroundControl .plan: the reference moved 30 m to starboard, inside a square fence."""
+    from onboard.core.geo import GeoDatum, LocalFrame
+
+    frame = LocalFrame(GeoDatum(lat0_deg=35.7072377, lon0_deg=120.150320))
+
+    def ll(x: float, y: float) -> list[float]:
+        return list(frame.to_geodetic(x, y))
+
+    items = [
+        {"type": "SimpleItem", "autoContinue": True, "command": 16, "doJumpId": k + 1, "frame": 3,
+         "params": [0, 0, 0, None, *ll(x, y), 0]}
+        for k, (x, y) in enumerate([(-728.3, 685.9), (3514.3, -3556.7)])
+    ]  # fmt: skip
+    square = [ll(-3000, -6000), ll(-3000, 3000), ll(6000, 3000), ll(6000, -6000)]
+    return {
+        "fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
+        "mission": {"version": 2, "firmwareType": 3, "vehicleType": 10, "cruiseSpeed": 4,
+                    "hoverSpeed": 4, "plannedHomePosition": [*ll(0, 0), 0], "items": items},
+        "geoFence": {"version": 2, "circles": [],
+                     "polygons": [{"inclusion": True, "version": 1, "polygon": square}]},
+        "rallyPoints": {"version": 2, "points": []},
+    }  # fmt: skip
 
 
 @pytest.fixture
@@ -147,6 +173,22 @@ def test_the_page_shows_the_fleet_and_sends_a_mission_every_boat_accepts(
             return len(rows) == 2 and all(r.get_attribute("data-accepted") == "true" for r in rows)
 
         _wait("every boat's answer: accepted", every_boat_accepted)
+        # A QGroundControl .plan imported through the page (its path and its fence), with new
+        # slots typed in: sent, and taken by every boat.
+        plan = out.parent / "survey.plan"
+        plan.write_text(json.dumps(_plan()))
+        driver.find_element(By.ID, "mission-import").send_keys(str(plan))
+        _wait("the plan's waypoints in the form",
+              lambda: len(box.get_attribute("value").strip().splitlines()) == 2)  # fmt: skip
+        driver.find_element(By.ID, "mission-use-fence").click()
+        slots = driver.find_element(By.ID, "mission-slots")
+        slots.send_keys("usv2, -40, 40\nusv3, 0, 0")
+        driver.find_element(By.ID, "mission-send").click()
+        _wait("the second mission accepted",
+              lambda: result.get_attribute("data-accepted") == "true"
+              and result.get_attribute("data-mission-id") != mission_id)  # fmt: skip
+        mission_id = result.get_attribute("data-mission-id")
+        _wait("every boat's answer to the plan: accepted", every_boat_accepted)
         out.mkdir(parents=True, exist_ok=True)
         shot = out / "base-station.png"
         driver.save_screenshot(str(shot))

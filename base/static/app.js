@@ -15,6 +15,7 @@
 
   const state = {
     snap: null,
+    planFence: null,  // an imported .plan's fence, as a mission document carries it
     geometry: null,
     boats: [],
     colour: {},
@@ -550,6 +551,23 @@
       }
       body.speed_schedule_after_switch = pairs;
     }
+    // New slots for every boat: "boat, along m, lateral m" per line.
+    const slotLines = $("mission-slots").value.split("\n").map((l) => l.trim()).filter(Boolean);
+    if (slotLines.length) {
+      const slots = {};
+      for (const line of slotLines) {
+        const [boat, along, lateral] = line.split(",").map((v) => v.trim());
+        if (!boat || !Number.isFinite(Number(along)) || !Number.isFinite(Number(lateral))) {
+          return { error: `slots: '${line}' is not 'boat, along m, lateral m'` };
+        }
+        slots[boat] = [Number(along), Number(lateral)];
+      }
+      body.slots = slots;
+    }
+    if ($("mission-use-fence").checked) {
+      if (!state.planFence) return { error: "no imported fence to send: import a .plan with one" };
+      body.fence = state.planFence;
+    }
     const kind = $("mission-kind").value;
     if (kind) body.kind = kind;
     const radius = $("mission-turn-radius").value.trim();
@@ -634,6 +652,7 @@
     $("mission-waypoints").value = body.waypoints.map((p) => `${p[0].toFixed(7)}, ${p[1].toFixed(7)}`).join("\n");
     if (body.speed_mps !== null) $("mission-speed").value = body.speed_mps;
     state.draft = { points: [], fence: body.fence };
+    state.planFence = body.fence_document;  // the imported fence, as a mission would carry it
     if (body.notes.length) $("mission-result").textContent = body.notes.join("; ");
     await check();
   }
@@ -669,7 +688,7 @@
     $("mission-form").addEventListener("submit", send);
     $("mission-waypoints").addEventListener("input", scheduleCheck);
     for (const id of ["mission-speed", "mission-speed-schedule", "mission-kind",
-                      "mission-turn-radius"]) {
+                      "mission-turn-radius", "mission-slots", "mission-use-fence"]) {
       $(id).addEventListener("change", scheduleCheck);
     }
     $("mission-frame").addEventListener("change", changeFrame);
@@ -679,6 +698,7 @@
       $("mission-check").textContent = "";
       $("mission-result").textContent = "";
       state.draft = null;
+      state.planFence = null;
       drawDraft();
     });
     for (const b of document.querySelectorAll("#commands button")) b.addEventListener("click", command);

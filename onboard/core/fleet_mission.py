@@ -135,6 +135,11 @@ def encode_mission(m: FleetMission) -> bytes:
     return data
 
 
+def zones_document(z: PlanZones) -> dict[str, Any]:
+    """Zones as a mission document carries them (the `fence` field)."""
+    return _zones_json(z)
+
+
 def _zones_json(z: PlanZones) -> dict[str, Any]:
     def circles(cs: tuple[CircleZone, ...]) -> list[dict[str, Any]]:
         return [{"center": list(c.center), "radius_m": c.radius_m} for c in cs]
