@@ -216,6 +216,10 @@ def run_variant(
             if b != drop.boat:
                 counts = fleet_counters_of(child.log_path)
                 scores.boats[b]["injected_drops"] = int(counts.get("link_injected-drop", 0))
+    base_metrics = _base_metrics(base, base_state, out_dir, boats) if base is not None else None
+    if base_metrics is not None:
+        for b in boats:  # when each boat switched to each fleet mission (by mission id)
+            scores.boats[b]["switch_fleet_time_s"] = base_metrics["switch_fleet_time_s"][b]
     serve_stats = (
         json.loads((out_dir / "serve.json").read_text())
         if (out_dir / "serve.json").exists()
@@ -229,7 +233,7 @@ def run_variant(
         "config": to_plain(cfg) | {"plant_params": to_plain(r.plant)},
         "boats": scores.boats,
         **({"formation": scores.formation} if scores.formation is not None else {}),
-        **({"base": _base_metrics(base, base_state, out_dir, boats)} if base is not None else {}),
+        **({"base": base_metrics} if base_metrics is not None else {}),
         "exit_codes": {"serve": serve_code, **codes},
         "events": events,
         "serve": serve_stats,
