@@ -81,6 +81,7 @@ upload, and any fence upload, changes no field it can see.
 
 from __future__ import annotations
 
+import abc
 import math
 import struct
 from collections.abc import Callable, Hashable
@@ -576,7 +577,7 @@ def _fence_storage_bytes(items: list[_FenceItem]) -> int:
     return size
 
 
-class _Protocol:
+class _Protocol(abc.ABC):
     """MissionItemProtocol: the upload state of one mission type, shared by all links."""
 
     mission_type = MISSION
@@ -598,36 +599,37 @@ class _Protocol:
 
     # ---- backend (MissionItemProtocol_Waypoints / _Fence) ----------------------------------
 
-    def item_count(self) -> int:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def item_count(self) -> int: ...
 
-    def max_items(self) -> int:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def max_items(self) -> int: ...
 
-    def get_item(self, seq: int) -> tuple[int, MissionItem | None]:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def get_item(self, seq: int) -> tuple[int, MissionItem | None]: ...
 
-    def truncate(self, count: int) -> None:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def truncate(self, count: int) -> None: ...
 
-    def allocate_receive(self, count: int) -> None:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def allocate_receive(self, count: int) -> None: ...
 
-    def allocate_update(self) -> None:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def allocate_update(self) -> None: ...
 
-    def free_upload(self) -> None:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def free_upload(self) -> None: ...
 
+    @abc.abstractmethod
     def store_item(self, item: _Item) -> int:
         """replace_item / append_item."""
-        raise NotImplementedError
+        ...
 
-    def complete(self, link: Hashable) -> tuple[int, list[Reply]]:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def complete(self, link: Hashable) -> tuple[int, list[Reply]]: ...
 
-    def clear_all(self) -> bool:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def clear_all(self) -> bool: ...
 
     # ---- protocol --------------------------------------------------------------------------
 
