@@ -38,6 +38,7 @@ from onboard.core.peer_codec import MAX_PAYLOAD_BYTES, is_valid_id
 from onboard.io.peers import (
     alive_key,
     build_zenoh_config,
+    close_session,
     command_key,
     event_key,
     mission_ack_key,
@@ -62,11 +63,6 @@ def _copy(sample: zenoh.Sample, limit: int) -> bytes | None:
     """The payload's bytes, or None (not copied) when it is above `limit`."""
     payload = sample.payload
     return payload.to_bytes() if len(payload) <= limit else None
-
-
-def _close(session: Any) -> None:
-    """session.close(), through Any: the zenoh stubs leave it untyped."""
-    session.close()
 
 
 class ZenohBaseLink:
@@ -165,14 +161,7 @@ class ZenohBaseLink:
         if session is None:
             return
         atexit.unregister(self.close)
-        try:
-            for entity in reversed(entities):
-                try:
-                    entity.undeclare()
-                except Exception:
-                    self.counters["close-error"] += 1
-        finally:
-            _close(session)
+        close_session(session, entities, self.counters)
 
     def __enter__(self) -> ZenohBaseLink:
         self.open()

@@ -153,9 +153,17 @@ def build_zenoh_config(cfg: ZenohConfig, wall_time_scale: float = 1.0) -> zenoh.
     return zcfg
 
 
-def _close(session: Any) -> None:
-    """session.close(), through Any: the zenoh stubs leave it untyped."""
-    session.close()
+def close_session(session: Any, entities: list[Any], counters: collections.Counter[str]) -> None:
+    """Undeclare every entity (newest first; a failure counted as "close-error"), then close
+    the session: a session whose callback subscribers are left declared hangs at exit."""
+    try:
+        for entity in reversed(entities):
+            try:
+                entity.undeclare()
+            except Exception:
+                counters["close-error"] += 1
+    finally:
+        session.close()
 
 
 class FleetLink:
@@ -286,14 +294,7 @@ class FleetLink:
         if session is None:
             return
         atexit.unregister(self.close)
-        try:
-            for entity in reversed(entities):
-                try:
-                    entity.undeclare()
-                except Exception:
-                    self.counters["close-error"] += 1
-        finally:
-            _close(session)
+        close_session(session, entities, self.counters)
 
     def __enter__(self) -> FleetLink:
         self.open()
