@@ -291,6 +291,20 @@ class FleetCommand:
     command: FleetCommandName
 
 
+def _small_document(payload: bytes | None) -> dict[str, Any] | str:
+    """A version-1 JSON object of at most 1 KiB (commands, answers, events, statuses), or why
+    not. Never raises."""
+    if payload is None or len(payload) > 1024:
+        return "size"
+    try:
+        d = json.loads(payload.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return "not JSON"
+    if not isinstance(d, dict) or d.get("v") != DOCUMENT_VERSION:
+        return "not a version 1 document"
+    return d
+
+
 def encode_command(c: FleetCommand) -> bytes:
     doc = {"v": DOCUMENT_VERSION, "fleet": c.fleet_id, "origin": c.origin, "id": c.command_id,
            "command": c.command}  # fmt: skip
@@ -299,14 +313,9 @@ def encode_command(c: FleetCommand) -> bytes:
 
 def decode_command(payload: bytes | None) -> FleetCommand | str:
     """The command, or why it is not one. Never raises."""
-    if payload is None or len(payload) > 1024:
-        return "size"
-    try:
-        d = json.loads(payload.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
-        return "not JSON"
-    if not isinstance(d, dict) or d.get("v") != DOCUMENT_VERSION:
-        return "not a version 1 command"
+    d = _small_document(payload)
+    if isinstance(d, str):
+        return d
     fleet, origin, cid, cmd = d.get("fleet"), d.get("origin"), d.get("id"), d.get("command")
     if not (isinstance(fleet, str) and is_valid_id(fleet) and isinstance(origin, str)
             and is_valid_id(origin)):  # fmt: skip
@@ -337,13 +346,8 @@ def encode_event(e: FleetEvent) -> bytes:
 
 def decode_event(payload: bytes | None) -> FleetEvent | None:
     """An event, or None when it is not one. Never raises."""
-    if payload is None or len(payload) > 1024:
-        return None
-    try:
-        d = json.loads(payload.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
-        return None
-    if not (isinstance(d, dict) and d.get("v") == DOCUMENT_VERSION):
+    d = _small_document(payload)
+    if isinstance(d, str):
         return None
     boat, t, sev, text = d.get("boat"), d.get("t"), d.get("severity"), d.get("text")
     if not (isinstance(boat, str) and is_valid_id(boat) and _finite(t) and isinstance(sev, int)
@@ -385,13 +389,8 @@ def encode_status(s: BoatStatus) -> bytes:
 
 def decode_status(payload: bytes | None) -> BoatStatus | None:
     """A status, or None when it is not one. Never raises."""
-    if payload is None or len(payload) > 1024:
-        return None
-    try:
-        d = json.loads(payload.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
-        return None
-    if not (isinstance(d, dict) and d.get("v") == DOCUMENT_VERSION):
+    d = _small_document(payload)
+    if isinstance(d, str):
         return None
 
     def opt_num(v: Any) -> float | None:
@@ -421,12 +420,10 @@ def encode_ack(a: MissionAck) -> bytes:
 
 def decode_ack(payload: bytes | None) -> MissionAck | None:
     """An answer, or None when it is not one. Never raises."""
-    if payload is None or len(payload) > 1024:
+    d = _small_document(payload)
+    if isinstance(d, str):
         return None
     try:
-        d = json.loads(payload.decode("utf-8"))
-        if not isinstance(d, dict) or d.get("v") != DOCUMENT_VERSION:
-            return None
         of = d.get("of", "mission")
         ok = (isinstance(d["fleet"], str) and isinstance(d["boat"], str)
               and isinstance(d["id"], int) and isinstance(d["accepted"], bool)
@@ -434,7 +431,7 @@ def decode_ack(payload: bytes | None) -> MissionAck | None:
         if not ok:
             return None
         return MissionAck(d["fleet"], d["boat"], d["id"], d["accepted"], d["reason"], of)
-    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, RecursionError):
+    except KeyError:
         return None
 
 
