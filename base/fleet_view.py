@@ -42,7 +42,7 @@ from onboard.core.fleet_mission import (
     decode_status,
     fleet_plan,
 )
-from onboard.core.formation import Slot, has_spanning_tree
+from onboard.core.formation import Slot, graph_pieces, has_spanning_tree
 from onboard.core.geo import LocalFrame
 from onboard.core.path import Path, PathSpec, build_path, errors, slot_path
 from onboard.core.peer_codec import PeerSample, StatusFlags
@@ -612,27 +612,11 @@ class FleetView:
         }
 
     def _pieces(self, live: frozenset[str]) -> list[list[str]]:
-        links: dict[str, set[str]] = {b: set() for b in live}
-        for j, heard in self.fleet.listens.items():
-            for i in heard:
-                if i in live and j in live:
-                    links[i].add(j)
-                    links[j].add(i)
-        left = [b for b in self.fleet.boats if b in live]
-        pieces: list[list[str]] = []
-        seen: set[str] = set()
-        for start in left:
-            if start in seen:
-                continue
-            piece, frontier = {start}, [start]
-            while frontier:
-                for other in links[frontier.pop()]:
-                    if other not in piece:
-                        piece.add(other)
-                        frontier.append(other)
-            seen |= piece
-            pieces.append([b for b in left if b in piece])
-        return pieces
+        """The live part of the graph in its connected pieces, each in the fleet file's order."""
+        listens = {b: heard & live for b, heard in self.fleet.listens.items() if b in live}
+        order = [b for b in self.fleet.boats if b in live]
+        pieces = [[b for b in order if b in p] for p in graph_pieces(listens)]
+        return sorted(pieces, key=lambda p: order.index(p[0]))
 
     def _state(self, b: _Boat, s: PeerSample, fresh: bool) -> str:
         """One word for the table, worst first."""

@@ -26,6 +26,7 @@ from onboard.core.path import Path as Track
 from onboard.core.path import PathSpec, build_path, repeated_waypoint, slot_path
 from onboard.core.schema import ConfigError, build, integer, num
 from onboard.core.separation import SeparationConfig, slots_too_close
+from onboard.core.stats import piecewise_linear
 from onboard.core.supervisor import FailsafeConfig
 from onboard.core.thrusters import ThrusterConfig, achievable_limits
 from onboard.core.tick import TickSetup
@@ -97,14 +98,7 @@ class MissionConfig:
         """u_d at a fleet time."""
         if not self.schedule:
             return self.speed_mps
-        t = t_fleet_s - self.epoch_s
-        pts = self.schedule
-        if t <= pts[0][0]:
-            return pts[0][1]
-        for (t0, u0), (t1, u1) in itertools.pairwise(pts):
-            if t <= t1:
-                return u0 + (u1 - u0) * (t - t0) / (t1 - t0)
-        return pts[-1][1]
+        return piecewise_linear(self.schedule, t_fleet_s - self.epoch_s)
 
     @property
     def min_speed_mps(self) -> float:

@@ -64,6 +64,7 @@ from onboard.core.geo import LocalFrame
 from onboard.core.path import Path, PathSpec, build_path, slot_path
 from onboard.core.peer_codec import is_valid_id
 from onboard.core.plan import MissionPlan, PlanRefusedError, path_outside
+from onboard.core.stats import piecewise_linear
 
 DOCUMENT_VERSION = 1
 MAX_DOCUMENT_BYTES = 16_384
@@ -89,15 +90,9 @@ class FleetMission:
     def speed_at(self, t_fleet_s: float, default_mps: float) -> float:
         """u_d at a fleet time: the schedule's (linear between its points), else speed_mps,
         else the default."""
-        pts = self.speed_schedule
-        if not pts:
+        if not self.speed_schedule:
             return default_mps if self.speed_mps is None else self.speed_mps
-        if t_fleet_s <= pts[0][0]:
-            return pts[0][1]
-        for (t0, u0), (t1, u1) in itertools.pairwise(pts):
-            if t_fleet_s <= t1:
-                return u0 + (u1 - u0) * (t_fleet_s - t0) / (t1 - t0)
-        return pts[-1][1]
+        return piecewise_linear(self.speed_schedule, t_fleet_s)
 
     def slot_map(self) -> dict[str, Slot] | None:
         return None if self.slots is None else {b: Slot(a, lat) for b, a, lat in self.slots}

@@ -174,7 +174,7 @@ def spanning_tree_problem(listens: Mapping[str, frozenset[str]]) -> str | None:
     if has_spanning_tree(listens, boats):
         return None
     prefix = "fleet graph has no spanning tree: "
-    pieces = _pieces(listens)
+    pieces = graph_pieces(listens)
     if len(pieces) > 1:
         return prefix + " | ".join(_boat_set(p) for p in pieces)
     heard_by = {b: frozenset(reachable_from(b, listens, boats)) for b in boats}
@@ -189,7 +189,7 @@ def spanning_tree_problem(listens: Mapping[str, frozenset[str]]) -> str | None:
     )
 
 
-def _pieces(listens: Mapping[str, frozenset[str]]) -> list[frozenset[str]]:
+def graph_pieces(listens: Mapping[str, frozenset[str]]) -> list[frozenset[str]]:
     """The connected pieces of the graph, edges taken both ways."""
     links: dict[str, set[str]] = {b: set(s) for b, s in listens.items()}
     for b, heard in listens.items():
