@@ -28,11 +28,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from hil.faults import FaultSpec
 from hil.fc_emulator import ActuatorOutputs, FlightControllerEmulator, SensorSnapshot
 from hil.hilspec import HilSpec
+from hil.hull import ThrustCurve, separate_forces, skid_forces
 from hil.plant import Plant, PlantState
 from hil.scenario import ResolvedScenario
 from hil.sensors import GnssMeasurement, SensorSuite
 from onboard.core.geo import LocalFrame
-from onboard.core.thrusters import ThrusterConfig, normalised_to_forces
+from onboard.core.thrusters import ThrusterConfig
 from onboard.io.mavframes import StatustextAssembler
 
 __all__ = [
@@ -85,13 +86,15 @@ ARM_RETRY_S = 1.0  # the bench operator tries to arm again this long after a ref
 Statustext = tuple[int, int, str]  # a whole received STATUSTEXT: (severity, src_system, text)
 
 
-def forces_from_outputs(cfg: ThrusterConfig, out: ActuatorOutputs) -> tuple[float, float]:
-    """(T_u [N], T_r [N m]) the thrusters produce for the flight controller's outputs."""
+def forces_from_outputs(
+    cfg: ThrusterConfig, out: ActuatorOutputs, curve: ThrustCurve | None = None
+) -> tuple[float, float]:
+    """(T_u [N], T_r [N m]) the thrusters produce for the flight controller's outputs; `curve`:
+    the bench propellers' thrust curve (docs/method.md §2.6), None: the thruster model's."""
+    curve = curve or ThrustCurve()
     if cfg.kind == "skid":
-        # From the motor outputs: t = (l + r)/2, s = (l - r)/2 has |t| + |s| <= 1, so the
-        # thruster model's own mixer gives back exactly these left/right sticks.
-        return normalised_to_forces(cfg, 0.5 * (out.left + out.right), 0.5 * (out.left - out.right))
-    return normalised_to_forces(cfg, out.left, out.steering)
+        return skid_forces(cfg, curve, out.left, out.right)
+    return separate_forces(cfg, curve, out.left, out.steering)
 
 
 class _MessageTap:
@@ -141,6 +144,7 @@ class SimulatedBoat:
         hil: HilSpec = cfg.hil
         self.boat_id = boat_id
         self.thrusters = hil.thrusters
+        self.thrust_curve = cfg.plant.hull.thrust_curve
         self.frame = frame
         # The actuator lag acts on the forces after the thruster model: the plant's thrust lag.
         self.plant = Plant(
@@ -219,7 +223,7 @@ class SimulatedBoat:
 
     def step(self, t_s: float, dt_s: float) -> None:
         assert self.outputs is not None
-        T_u, T_r = forces_from_outputs(self.thrusters, self.outputs)
+        T_u, T_r = forces_from_outputs(self.thrusters, self.outputs, self.thrust_curve)
         self.plant.step(self.state, t_s, dt_s, T_u, T_r)
 
     def sense(self, t_s: float, current_x_mps: float, current_y_mps: float) -> None:

@@ -159,6 +159,7 @@ class BoatMetrics:
     cross_track_max_m: float | None
     heading_err_rms_deg: float | None
     speed_err_rms_mps: float | None
+    speed_err_mean_mps: float | None  # signed: > 0 the boat ran faster than its reference
     peak_thrust_n: float
     peak_torque_nm: float
     peak_yaw_rate_rad_s: float
@@ -234,13 +235,16 @@ def compute_metrics(
     cross_track_max: float | None = None
     heading_err_rms: float | None = None
     speed_err_rms: float | None = None
+    speed_err_mean: float | None = None
     if np.any(in_window):
         y_e = trace.y_e_m[in_window]
         cross_track_rms = _rms(y_e)
         cross_track_max = float(np.max(np.abs(y_e)))
         heading_err = wrap_to_pi(trace.psi_rad[in_window] - trace.psi_d_rad[in_window])
         heading_err_rms = math.degrees(_rms(heading_err))
-        speed_err_rms = _rms(trace.u_mps[in_window] - trace.u_mission_mps[in_window])
+        speed_err = trace.u_mps[in_window] - trace.u_mission_mps[in_window]
+        speed_err_rms = _rms(speed_err)
+        speed_err_mean = float(np.mean(speed_err))
 
     return BoatMetrics(
         settle_time_s=settle_time_s(t, trace.y_e_m, settle_band_m),
@@ -249,6 +253,7 @@ def compute_metrics(
         cross_track_max_m=cross_track_max,
         heading_err_rms_deg=heading_err_rms,
         speed_err_rms_mps=speed_err_rms,
+        speed_err_mean_mps=speed_err_mean,
         peak_thrust_n=float(np.max(np.abs(trace.T_u_n))),
         peak_torque_nm=float(np.max(np.abs(trace.T_r_nm))),
         peak_yaw_rate_rad_s=float(np.max(np.abs(trace.r_rad_s))),

@@ -4,7 +4,8 @@ Deliberately independent of the controller's model code (onboard.core.vessel): t
 M nu_r_dot + C(nu_r) nu_r + D nu_r = B tau at the BODY ORIGIN, with its own parameter set, which may
 differ from what the controller believes (the mismatch scenarios). The current is irrotational and
 enters only the kinematics (docs/method.md §2.1 [choice, as in the paper]). Optional: first-order
-thrust lag (docs/method.md §5.6) and a bounded-rate actuator.
+thrust lag (docs/method.md §5.6), and the bench's nonlinear hull terms, quadratic surge drag and
+cross-flow drag in sway and yaw (docs/method.md §2.6; the thrust curve is in :mod:`hil.hull`).
 
 Plain floats: the simulator steps this at 100 Hz for hundreds of simulated seconds per test.
 """
@@ -35,6 +36,11 @@ class PlantParams:
     b22: float = num(default=0.0)
     b32: float = num(default=1.0)
     thrust_lag_s: float = num(default=0.0, min=0.0, unit="s")
+    # Quadratic damping (docs/method.md §2.6): X_|u|u u|u|, Y_|v|v v|v|, N_|r|r r|r| opposing
+    # the motion, as positive magnitudes like the linear d's. Zero: the linear model of §2.1.
+    x_uu: float = num(default=0.0, min=0.0, unit="kg/m")
+    y_vv: float = num(default=0.0, min=0.0, unit="kg/m")
+    n_rr: float = num(default=0.0, min=0.0, unit="kg m^2")
 
     def __post_init__(self) -> None:
         if self.m22 * self.m33 - self.m23**2 <= 0.0:
@@ -130,6 +136,7 @@ class Plant:
     def __post_init__(self) -> None:
         p = self.params
         self._det = p.m22 * p.m33 - p.m23**2
+        self._quadratic = p.x_uu != 0.0 or p.y_vv != 0.0 or p.n_rr != 0.0
 
     def derivatives(
         self, t_s: float, s: tuple[float, ...], T_u: float, T_r: float
@@ -145,10 +152,14 @@ class Plant:
         y_dot = u * sn + v * c + Vy
         # Wind loads from the apparent wind (zero without wind or windage).
         Xw, Yw, Nw = self.wind.loads(psi, x_dot, y_dot)
-        # Kinetics: M nu_r_dot = B tau + tau_wind - C(nu_r) nu_r - D nu_r.
+        # Kinetics: M nu_r_dot = B tau + tau_wind - C(nu_r) nu_r - D nu_r - D_n(nu_r) nu_r.
         f1 = p.b11 * T_u + Xw + (p.m22 * v + p.m23 * r) * r - p.d11 * u
         f2 = p.b22 * T_r + Yw - p.m11 * u * r - p.d22 * v - p.d23 * r
         f3 = p.b32 * T_r + Nw - (p.m22 * v + p.m23 * r) * u + p.m11 * u * v - p.d32 * v - p.d33 * r
+        if self._quadratic:
+            f1 -= p.x_uu * u * abs(u)
+            f2 -= p.y_vv * v * abs(v)
+            f3 -= p.n_rr * r * abs(r)
         u_dot = f1 / p.m11
         v_dot = (p.m33 * f2 - p.m23 * f3) / self._det
         r_dot = (p.m22 * f3 - p.m23 * f2) / self._det

@@ -116,6 +116,7 @@ _LABELS: dict[str, tuple[str, str]] = {
     "cross_track_max_m": ("xte max", "m"),
     "heading_err_rms_deg": ("heading RMS", "deg"),
     "speed_err_rms_mps": ("speed RMS", "m/s"),
+    "speed_err_mean_mps": ("speed mean", "m/s"),
     "peak_thrust_n": ("peak T_u", "N"),
     "peak_torque_nm": ("peak T_r", "N m"),
     "peak_yaw_rate_rad_s": ("peak r", "rad/s"),

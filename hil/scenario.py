@@ -19,6 +19,7 @@ from typing import Any
 
 from hil.basespec import BaseSpec
 from hil.hilspec import HilSpec
+from hil.hull import HullSpec, with_hull
 from hil.plant import CurrentConfig, PlantParams, WindConfig
 from onboard.app.files import load_yaml_file
 from onboard.core.autopilot import AutopilotConfig
@@ -53,11 +54,13 @@ class BoatSpec:
 
 @dataclass(frozen=True)
 class PlantSpec:
-    """The simulated hull: a vessel file (default: the controller's) with optional changes."""
+    """The simulated hull: a vessel file (default: the controller's) with optional changes,
+    and the nonlinear terms no vessel file has (docs/method.md §2.6)."""
 
     vessel: str | None = None
     scale: dict[str, float] = field(default_factory=dict)  # multiplicative, e.g. {m22: 1.1}
     thrust_lag_s: float | None = num(default=None, min=0.0, max=5.0, unit="s")
+    hull: HullSpec = field(default_factory=HullSpec)
 
 
 @dataclass(frozen=True)
@@ -244,9 +247,8 @@ def resolve_mapping(
     if not all(math.isfinite(f) and f > 0.0 for f in cfg.plant.scale.values()):
         raise ConfigError(source, "plant.scale", "scale factors must be positive numbers")
     try:
-        plant = plant_params_from_vessel(plant_vessel, cfg.plant.thrust_lag_s).scaled(
-            cfg.plant.scale
-        )
+        linear = plant_params_from_vessel(plant_vessel, cfg.plant.thrust_lag_s)
+        plant = with_hull(linear, cfg.plant.hull).scaled(cfg.plant.scale)
     except ValueError as exc:
         raise ConfigError(source, "plant.scale", str(exc)) from exc
     return ResolvedScenario(file, name, cfg, vessel, plant, merged)

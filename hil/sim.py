@@ -2,7 +2,8 @@
 
 The controller gets the plant's true state (converted to its pivot point with ITS OWN model), as
 the paper assumes; the estimator comes with the MAVLink work. Commands are held between ticks
-(zero-order hold). Metrics are computed from the plant's truth only.
+(zero-order hold); a bench thrust curve (docs/method.md §2.6) takes them through the thruster
+model to the propellers first. Metrics are computed from the plant's truth only.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.hull import forces_through_thrusters
 from hil.metrics import (
     BoatTrace,
     compute_metrics,
@@ -69,6 +71,9 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
     cfg = resolved.config
     vessel = VesselModel(resolved.vessel)
     plant = Plant(resolved.plant, cfg.current, cfg.wind)
+    # A bench propeller curve acts on the sticks the thruster model (hil.thrusters) gives for the
+    # controller's forces, as in the rig; without one the plant gets the forces themselves.
+    curve = cfg.plant.hull.thrust_curve
     reference = build_path(cfg.path)
     own_paths: dict[str, Track] = {
         b: build_path(spec.path) if spec.path is not None else reference
@@ -205,6 +210,8 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
             break
         for b in boats:
             T_u, T_r = commands[b]
+            if not curve.is_model:
+                T_u, T_r = forces_through_thrusters(cfg.hil.thrusters, curve, T_u, T_r)
             for i in range(n_sub):
                 plant.step(states[b], t + i * dt_plant, dt_plant, T_u, T_r)
         if progress is not None and t >= next_report:
@@ -384,6 +391,8 @@ _SUMMARY_COLUMNS = (
     ("cross_track_rms_m", "xte_rms[m]"),
     ("cross_track_max_m", "xte_max[m]"),
     ("heading_err_rms_deg", "hdg_rms[deg]"),
+    ("speed_err_mean_mps", "du_mean[m/s]"),
+    ("speed_err_rms_mps", "du_rms[m/s]"),
     ("peak_thrust_n", "Tu_peak[N]"),
     ("peak_torque_nm", "Tr_peak[Nm]"),
     ("peak_yaw_rate_rad_s", "r_peak[rad/s]"),
@@ -397,6 +406,6 @@ def summary_table(runs: dict[str, object]) -> str:
     for variant, doc in runs.items():
         boats = doc["boats"]  # type: ignore[index]
         for boat, m in boats.items():
-            cells = " ".join(f"{_fmt(m[k]):>13}" for k, _ in _SUMMARY_COLUMNS)
+            cells = " ".join(f"{_fmt(m.get(k)):>13}" for k, _ in _SUMMARY_COLUMNS)
             lines.append(f"{variant:<22} {boat:<6} {cells}")
     return "\n".join(lines)

@@ -31,6 +31,7 @@ METRIC_KEYS = {
     "cross_track_max_m",
     "heading_err_rms_deg",
     "speed_err_rms_mps",
+    "speed_err_mean_mps",
     "peak_thrust_n",
     "peak_torque_nm",
     "peak_yaw_rate_rad_s",
