@@ -23,6 +23,7 @@ from hil.hull import HullSpec, with_hull
 from hil.plant import CurrentConfig, PlantParams, WindConfig
 from onboard.app.files import load_yaml_file
 from onboard.core.autopilot import AutopilotConfig
+from onboard.core.control import SpeedReference
 from onboard.core.fence import FenceConfig
 from onboard.core.formation import FormationSpec
 from onboard.core.path import PathSpec
@@ -66,6 +67,7 @@ class PlantSpec:
 @dataclass(frozen=True)
 class MissionSpec:
     speed_mps: float = num(gt=0.0, max=30.0, unit="m/s")  # u_d
+    speed_reference: SpeedReference = "through_water"  # what u_d is (docs/method.md §5.2)
 
 
 @dataclass(frozen=True)

@@ -108,7 +108,10 @@ def fleet_file_for(r: ResolvedScenario) -> dict[str, Any]:
     fleet: dict[str, Any] = {
         "fleet_id": fleet_id_of(r),
         "datum": to_plain(cfg.hil.datum),
-        "mission": {"speed_mps": cfg.mission.speed_mps},
+        "mission": {
+            "speed_mps": cfg.mission.speed_mps,
+            "speed_reference": cfg.mission.speed_reference,
+        },
     }
     if cfg.formation is not None:
         fleet["path"] = _path_plain(cfg.path)
@@ -171,7 +174,10 @@ def ship_file_for(
     vessel_path = (r.source.parent / cfg.vessel).resolve()
     mission = {
         "path": _path_plain(boat_path_spec(cfg, boat)),
-        "mission": {"speed_mps": boat_speed_mps(cfg, boat)},
+        "mission": {
+            "speed_mps": boat_speed_mps(cfg, boat),
+            "speed_reference": cfg.mission.speed_reference,
+        },
     }
     own: dict[str, Any]
     if fleet is None:

@@ -30,6 +30,7 @@ from hil.plant import Plant, PlantState
 from hil.scenario import ResolvedScenario, boat_speed_mps, resolve
 from hil.scoring import fence_area_of
 from onboard.core.autopilot import Autopilot, TickOutput
+from onboard.core.control import through_water_speed
 from onboard.core.estimate import nav_from_body_state
 from onboard.core.fence import FenceGuard, fence_input
 from onboard.core.formation import (
@@ -184,7 +185,11 @@ def run(resolved: ResolvedScenario, progress: Progress | None = None) -> RunResu
                 avoid, cpa_m = AVOID_STATE_CODE[sep.state], sep.min_cpa_m
                 for text in sep.events:
                     separation_events.append({"t_s": t, "boat": b, "text": text})
-            out = last_out[b] = pilots[b].tick(nav, t, u_mission, fence_cmd, sep_cmd)
+            u_water = through_water_speed(
+                cfg.mission.speed_reference, u_mission, nav.current_x_mps, nav.current_y_mps,
+                pilots[b].path_tangent_rad(),
+            )  # fmt: skip
+            out = last_out[b] = pilots[b].tick(nav, t, u_water, fence_cmd, sep_cmd)
             commands[b] = (out.surge_force_n, out.yaw_moment_nm)
             # Truth: the controller's pivot point projected orthogonally onto its own path.
             path = own_paths[b]

@@ -40,7 +40,12 @@ def check_report(
         "thrust lag  " + _thrust_lags(ship),
         f"datum       {ship.datum.lat0_deg:.7f} N {ship.datum.lon0_deg:.7f} E",
         "path        " + _path_line(ship, path),
-        f"mission     u_d {u_d:.2f} m/s",
+        f"mission     u_d {u_d:.2f} m/s "
+        + (
+            "through the water"
+            if ship.mission.speed_reference == "through_water"
+            else "over ground along the path (the current estimate subtracted)"
+        ),
         *_fleet_lines(ship),
         f"thrusters   {cfg.thrusters.kind}: T_u in [{-(lim.max_reverse_surge_force_n or 0):.1f}, "
         f"{lim.max_surge_force_n or math.inf:.1f}] N, "

@@ -17,7 +17,7 @@ from typing import Literal
 
 from onboard.app.files import build_fence_area, load_yaml_file
 from onboard.core.autopilot import AutopilotConfig
-from onboard.core.control import LimitsConfig
+from onboard.core.control import LimitsConfig, SpeedReference
 from onboard.core.estimator import EstimatorConfig
 from onboard.core.fence import AllowedArea, FenceConfig, FenceError, path_leaves_area
 from onboard.core.formation import FormationSpec, Slot, check_offsets_feasible
@@ -82,7 +82,10 @@ class MissionConfig:
     that every boat of a fleet changes speed at the same moment. On the bench fleet time starts
     at 0; at sea it is UTC, so set `epoch_s` to the mission's start as a UNIX time."""
 
-    speed_mps: float = num(gt=0.0, max=30.0, unit="m/s")  # u_d: relative surge to hold
+    speed_mps: float = num(gt=0.0, max=30.0, unit="m/s")  # u_d
+    # What u_d is: the surge speed through the water (the paper's), or the speed over ground
+    # along the path (a survey line's, a formation's arrival time): docs/method.md §5.2.
+    speed_reference: SpeedReference = "through_water"
     schedule: tuple[tuple[float, float], ...] = ()
     epoch_s: float = num(default=0.0, min=0.0, unit="s")
 
@@ -493,6 +496,7 @@ def tick_setup(ship: ResolvedShip) -> TickSetup:
         thrusters=cfg.thrusters,
         frame=ship.frame,
         mission_speed_at=ship.mission.speed_at,
+        speed_reference=ship.mission.speed_reference,
         command_rate_hz=cfg.link.command_rate_hz,
         status_rate_hz=cfg.loop.status_rate_hz,
         heading_report_rate_hz=cfg.loop.heading_report_rate_hz,

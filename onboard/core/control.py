@@ -19,6 +19,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 from onboard.core.angles import wrap
 from onboard.core.schema import num
@@ -198,6 +199,31 @@ def surge_force(
     """Unsaturated T_u of the corrected surge law (docs/method.md §5.2, paper eq. 32)."""
     F_u = vessel.F_u(u, v_b, r)
     return vessel.m11 / vessel.b11 * (-F_u + u_ref_dot - cfg.k3 * (u - u_ref))
+
+
+SpeedReference = Literal["through_water", "over_ground"]
+# Below this through the water an over-ground speed is not commanded (a head current as fast as
+# the boat would otherwise stop it, or drive it astern).
+MIN_THROUGH_WATER_MPS = 0.3
+
+
+def through_water_speed(
+    reference: SpeedReference,
+    u_d_mps: float,
+    current_x_mps: float,
+    current_y_mps: float,
+    path_course_rad: float,
+) -> float:
+    """The surge speed through the water that gives u_d in the chosen reference
+    (docs/method.md §5.2, "Speed reference"): u_d itself through the water, or u_d over ground
+    along the path minus the current's component along it. The estimate of the current and of
+    u may each be wrong on a straight leg (they cannot be told apart from GNSS alone), but their
+    sum along the path is what GNSS measures, so the ground speed held does not depend on the
+    surge model."""
+    if reference == "through_water":
+        return u_d_mps
+    along = current_x_mps * math.cos(path_course_rad) + current_y_mps * math.sin(path_course_rad)
+    return max(u_d_mps - along, MIN_THROUGH_WATER_MPS)
 
 
 def speed_reference_rate(cfg: ControlConfig, u_cmd: float, u_ref: float) -> float:

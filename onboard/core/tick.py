@@ -22,6 +22,7 @@ from typing import Literal
 
 from onboard.core.autopilot import Autopilot, AutopilotConfig
 from onboard.core.autopilot import TickOutput as ControlOutput
+from onboard.core.control import SpeedReference, through_water_speed
 from onboard.core.coordinator import Coordinator, CoordinatorOutput
 from onboard.core.estimate import NavState
 from onboard.core.estimator import (
@@ -170,6 +171,7 @@ class TickSetup:
     fence: FenceConfig = field(default_factory=FenceConfig)
     fence_area: AllowedArea | None = None
     publish_rate_hz: float = 10.0  # fleet samples, when in a fleet
+    speed_reference: SpeedReference = "through_water"  # what u_d is (docs/method.md §5.2)
     servo_trim_us: tuple[int, int] = (1500, 1500)  # SERVO1_TRIM, SERVO3_TRIM on the FC
     record: bool = True
     separation: SeparationConfig | None = None  # None: no collision avoidance (no fleet)
@@ -460,7 +462,11 @@ class OnboardCore:
                     warning = text in sep.warnings
                     out.say(SEVERITY_WARNING if warning else SEVERITY_NOTICE, text)
                 sep_cmd = sep.command
-            control = self.autopilot.tick(nav, now_s, u_mission, fence_cmd, sep_cmd)
+            u_water = through_water_speed(
+                self.setup.speed_reference, u_mission, nav.current_x_mps, nav.current_y_mps,
+                self.autopilot.path_tangent_rad(),
+            )  # fmt: skip
+            control = self.autopilot.tick(nav, now_s, u_water, fence_cmd, sep_cmd)
             if control.path_complete:
                 done = self.supervisor.complete(now_s)
                 if done is not None:

@@ -1,0 +1,61 @@
+"""mission.speed_reference (docs/method.md §5.2, "Speed reference"): u_d over ground along the
+path holds the ground speed on a hull unlike its vessel file, where u_d through the water, with
+the model error folded into the estimated current, does not."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.rig import run_variant
+from hil.scenario import load_scenario, resolve_mapping
+from hil.scoring import load_truth
+from hil.serve import with_speed
+from onboard.core.control import MIN_THROUGH_WATER_MPS, through_water_speed
+from onboard.core.schema import deep_merge
+
+HULL_MISMATCH = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "hull-mismatch.yaml"
+U_D_MPS = 3.0  # hil-straight's mission speed
+
+
+def test_the_through_water_speed_of_each_reference() -> None:
+    north = 0.0
+    assert through_water_speed("through_water", 3.0, 0.5, 0.0, north) == 3.0
+    assert through_water_speed("over_ground", 3.0, 0.5, 0.0, north) == pytest.approx(2.5)  # fair
+    assert through_water_speed("over_ground", 3.0, -0.5, 0.0, north) == pytest.approx(3.5)  # head
+    # A cross current changes nothing along the path; a head current faster than u_d leaves a
+    # floor, never a stop or sternway.
+    assert through_water_speed("over_ground", 3.0, 0.0, 1.0, north) == pytest.approx(3.0)
+    assert through_water_speed("over_ground", 3.0, 4.0, 0.0, north) == MIN_THROUGH_WATER_MPS
+    east = math.pi / 2
+    assert through_water_speed("over_ground", 3.0, 0.0, 0.5, east) == pytest.approx(2.5)
+
+
+@pytest.mark.rig
+def test_over_ground_holds_the_ground_speed_on_a_hull_with_too_little_thrust(
+    tmp_path: Path,
+) -> None:
+    """hull-mismatch `thrust-curve` (thrust n|n|: far less than the vessel file's at part
+    throttle) in the rig: over ground, the boat makes u_d along the path; through the water,
+    the estimator explains the missing speed as a head current and the boat runs at half."""
+    base, variants = load_scenario(HULL_MISMATCH)
+    speeds = {}
+    for reference in ("over_ground", "through_water"):
+        merged = deep_merge(
+            deep_merge(base, variants["thrust-curve"]),
+            {"mission": {"speed_reference": reference}, "duration_s": 200},
+        )
+        r = with_speed(resolve_mapping(HULL_MISMATCH, reference, merged, is_variant=False), 20.0)
+        out = tmp_path / reference
+        doc = run_variant(r, out, progress=None)
+        truth = load_truth(out / "truth_usv1.csv")
+        steady = truth["t_s"] >= 120.0
+        # The path runs north (x): the ground speed along it.
+        speeds[reference] = float(np.mean(np.gradient(truth["x_m"], truth["t_s"])[steady]))
+        if reference == "over_ground":
+            assert doc["boats"]["usv1"]["cross_track_rms_m"] <= 0.6
+    assert speeds["over_ground"] == pytest.approx(U_D_MPS, abs=0.1), speeds
+    assert speeds["through_water"] < U_D_MPS - 1.0, speeds  # what the reference prevents
