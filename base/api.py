@@ -35,6 +35,7 @@ from onboard.core.fleet_mission import (
     PathKind,
     decode_mission,
     encode_mission,
+    is_number,
     zones_document,
 )
 from onboard.core.path import build_path, slot_path
@@ -55,16 +56,12 @@ _MAV_CMD_DO_CHANGE_SPEED = 178
 _MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 
 
-def _finite(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def _points(raw: object, what: str, least: int) -> list[tuple[float, float]] | str:
     if not isinstance(raw, list) or not least <= len(raw) <= MAX_WAYPOINTS:
         return f"{what}: needs {least} to {MAX_WAYPOINTS} points"
     out = []
     for k, p in enumerate(raw):
-        if not (isinstance(p, list | tuple) and len(p) == 2 and all(_finite(v) for v in p)):
+        if not (isinstance(p, list | tuple) and len(p) == 2 and all(is_number(v) for v in p)):
             return f"{what}[{k}]: not a pair of numbers"
         out.append((float(p[0]), float(p[1])))
     return out
@@ -115,14 +112,14 @@ def mission_document(
     if isinstance(points, str):
         return points
     speed = body.get("speed_mps")
-    if speed is not None and not _finite(speed):
+    if speed is not None and not is_number(speed):
         return "speed_mps: a number of m/s, or null for the fleet file's"
     kind = body.get("kind") or fleet.path_kind
     if kind not in _KINDS:
         return f"kind: one of {', '.join(_KINDS)} (got {kind!r})"
     radius = body.get("turn_radius_m")
     radius = fleet.turn_radius_m if radius is None else radius
-    if not _finite(radius):
+    if not is_number(radius):
         return "turn_radius_m: a number of metres"
     m = FleetMission(
         fleet.fleet_id, origin, mission_id, now_fleet_s + fleet.mission_lead_s, tuple(points),
@@ -142,7 +139,7 @@ def mission_document(
     if relative is not None:
         # The page's schedule counts from the switch; the document's is in fleet time.
         if not (isinstance(relative, list) and all(
-            isinstance(p, list) and len(p) == 2 and all(_finite(v) for v in p) for p in relative
+            isinstance(p, list) and len(p) == 2 and all(is_number(v) for v in p) for p in relative
         )):  # fmt: skip
             return "speed_schedule_after_switch: [[s after the switch, m/s], ...]"
         raw["speed_schedule"] = [[m.valid_from_fleet_s + p[0], p[1]] for p in relative]
@@ -206,7 +203,7 @@ def convert_request(body: object, fleet: BaseFleet) -> dict[str, Any] | str:
 def _param(params: Sequence[object], k: int) -> float:
     """A .plan item's param k; QGroundControl writes NaN as null."""
     v = params[k] if k < len(params) else None
-    return float(v) if _finite(v) else math.nan  # type: ignore[arg-type]
+    return float(v) if is_number(v) else math.nan  # type: ignore[arg-type]
 
 
 def _plan_items(mission: Mapping[str, Any]) -> list[MissionItem] | str:
@@ -324,7 +321,7 @@ def _geojson_line(doc: Mapping[str, Any]) -> list[list[float]] | str:
     out = []
     for k, c in enumerate(coords):
         # GeoJSON positions are [longitude, latitude(, altitude)] (RFC 7946 §3.1.1).
-        if not (isinstance(c, list) and len(c) >= 2 and _finite(c[0]) and _finite(c[1])):
+        if not (isinstance(c, list) and len(c) >= 2 and is_number(c[0]) and is_number(c[1])):
             return f"geojson: position {k} is not [lon, lat]"
         lon, lat = float(c[0]), float(c[1])
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):

@@ -12,7 +12,7 @@ from onboard.app.files import build_fence_area, load_yaml_file
 from onboard.core.fence import FenceError
 from onboard.core.formation import check_offsets_feasible
 from onboard.core.geo import LocalFrame
-from onboard.core.path import build_path
+from onboard.core.path import DEFAULT_TURN_RADIUS_M, build_path
 from onboard.core.schema import ConfigError, build
 
 
@@ -57,7 +57,7 @@ def load_fleet(path: str | Path) -> BaseFleet:
         listens=listens,
         reference=reference,
         path_kind=cfg.path.kind if cfg.path is not None else "auto",
-        turn_radius_m=cfg.path.turn_radius_m if cfg.path is not None else 10.0,
+        turn_radius_m=cfg.path.turn_radius_m if cfg.path is not None else DEFAULT_TURN_RADIUS_M,
         speed_mps=cfg.mission.speed_mps,
         area=area,
         fence_margin_m=cfg.fence.margin_m,

@@ -22,8 +22,14 @@ from onboard.core.estimator import EstimatorConfig
 from onboard.core.fence import AllowedArea, FenceConfig, FenceError, path_leaves_area
 from onboard.core.formation import FormationSpec, Slot, check_offsets_feasible
 from onboard.core.geo import GeoDatum, LocalFrame
+from onboard.core.path import (
+    DEFAULT_TURN_RADIUS_M,
+    PathSpec,
+    build_path,
+    repeated_waypoint,
+    slot_path,
+)
 from onboard.core.path import Path as Track
-from onboard.core.path import PathSpec, build_path, repeated_waypoint, slot_path
 from onboard.core.schema import ConfigError, build, integer, num
 from onboard.core.separation import SeparationConfig, slots_too_close
 from onboard.core.stats import piecewise_linear
@@ -48,7 +54,9 @@ class PathConfig:
     geodetic_waypoints: tuple[tuple[float, float], ...] = ()
     # auto: a line for two waypoints, a spline for more (for a mission from the FC: legs).
     kind: Literal["auto", "line", "spline", "legs"] = "auto"
-    turn_radius_m: float = num(default=10.0, gt=0.0, max=10_000.0, unit="m")  # legs' corners
+    turn_radius_m: float = num(
+        default=DEFAULT_TURN_RADIUS_M, gt=0.0, max=10_000.0, unit="m"
+    )  # legs' corners
     # `fc`: the flight controller's mission is the path (docs/ground-station.md); no waypoints.
     source: Literal["file", "fc"] = "file"
 
@@ -528,6 +536,8 @@ def tick_setup(ship: ResolvedShip) -> TickSetup:
         mission_lead_s=fleet.config.mission_lead_s if fleet is not None else 5.0,
         fence_source=ship.fence.source,
         path_kind=path_cfg.kind if path_cfg is not None else "auto",
-        path_turn_radius_m=path_cfg.turn_radius_m if path_cfg is not None else 10.0,
+        path_turn_radius_m=(
+            path_cfg.turn_radius_m if path_cfg is not None else DEFAULT_TURN_RADIUS_M
+        ),
         lateral_offset_m=ship.lateral_offset_m,
     )

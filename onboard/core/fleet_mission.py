@@ -148,7 +148,7 @@ def _zones_json(z: PlanZones) -> dict[str, Any]:
 
 
 def _latlon(p: Any) -> tuple[float, float] | None:
-    if not (isinstance(p, list) and len(p) == 2 and all(_finite(v) for v in p)):
+    if not (isinstance(p, list) and len(p) == 2 and all(is_number(v) for v in p)):
         return None
     lat, lon = float(p[0]), float(p[1])
     return (lat, lon) if -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 else None
@@ -173,7 +173,7 @@ def _zones_of(d: Any) -> PlanZones | str:
         for c in d.get(key, []) if isinstance(d.get(key, []), list) else [None]:
             center = _latlon(c.get("center")) if isinstance(c, dict) else None
             radius: Any = c.get("radius_m") if isinstance(c, dict) else None
-            if center is None or not (_finite(radius) and 0.0 < float(radius) <= 1e6):
+            if center is None or not (is_number(radius) and 0.0 < float(radius) <= 1e6):
                 return f"fence: a {key[:-1]} is not {{center, radius_m}}"
             cs.append(CircleZone(center, float(radius)))
         circles[key] = tuple(cs)
@@ -188,8 +188,9 @@ def _slots_of(d: Any) -> tuple[tuple[str, float, float], ...] | str:
         return "slots is not a mapping of boats"
     out = []
     for boat, v in d.items():
-        if not (isinstance(boat, str) and is_valid_id(boat) and isinstance(v, list)
-                and len(v) == 2 and all(_finite(x) and abs(x) <= 100_000 for x in v)):  # fmt: skip
+        pair_ok = isinstance(v, list) and len(v) == 2
+        if not (isinstance(boat, str) and is_valid_id(boat) and pair_ok
+                and all(is_number(x) and abs(x) <= 100_000 for x in v)):  # fmt: skip
             return f"slots: {str(boat)[:20]!r} is not [along_m, lateral_m]"
         out.append((boat, float(v[0]), float(v[1])))
     return tuple(sorted(out))
@@ -201,7 +202,7 @@ def _schedule_of(d: Any) -> tuple[tuple[float, float], ...] | str:
         return bad
     pts = []
     for p in d:
-        if not (isinstance(p, list) and len(p) == 2 and _finite(p[0]) and _finite(p[1])
+        if not (isinstance(p, list) and len(p) == 2 and is_number(p[0]) and is_number(p[1])
                 and 0.0 < float(p[1]) <= 30.0):  # fmt: skip
             return bad
         pts.append((float(p[0]), float(p[1])))
@@ -210,7 +211,8 @@ def _schedule_of(d: Any) -> tuple[tuple[float, float], ...] | str:
     return tuple(pts)
 
 
-def _finite(value: Any) -> bool:
+def is_number(value: Any) -> bool:
+    """A finite JSON number (not a bool, which JSON decoding makes an int subclass)."""
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
@@ -235,9 +237,9 @@ def decode_mission(payload: bytes | None) -> FleetMission | str:
             and 0 <= mission_id < 2**32):  # fmt: skip
         return "bad mission id"
     speed = doc.get("speed_mps")
-    if not _finite(doc.get("valid_from")) or not _finite(doc.get("turn_radius_m")):
+    if not is_number(doc.get("valid_from")) or not is_number(doc.get("turn_radius_m")):
         return "bad time or turn radius"
-    if speed is not None and not (_finite(speed) and 0.0 < speed <= 30.0):
+    if speed is not None and not (is_number(speed) and 0.0 < speed <= 30.0):
         return "speed outside (0, 30] m/s"
     kind = doc.get("kind")
     if kind not in _KINDS:
@@ -247,7 +249,7 @@ def decode_mission(payload: bytes | None) -> FleetMission | str:
         return f"needs 2 to {MAX_WAYPOINTS} waypoints"
     points = []
     for p in raw:
-        if not (isinstance(p, list) and len(p) == 2 and all(_finite(v) for v in p)):
+        if not (isinstance(p, list) and len(p) == 2 and all(is_number(v) for v in p)):
             return "a waypoint is not [lat, lon]"
         lat, lon = float(p[0]), float(p[1])
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
@@ -345,7 +347,7 @@ def decode_event(payload: bytes | None) -> FleetEvent | None:
     if isinstance(d, str):
         return None
     boat, t, sev, text = d.get("boat"), d.get("t"), d.get("severity"), d.get("text")
-    if not (isinstance(boat, str) and is_valid_id(boat) and _finite(t) and isinstance(sev, int)
+    if not (isinstance(boat, str) and is_valid_id(boat) and is_number(t) and isinstance(sev, int)
             and 0 <= sev <= 7 and isinstance(text, str)):  # fmt: skip
         return None
     return FleetEvent(boat, float(d["t"]), sev, text)
@@ -389,12 +391,12 @@ def decode_status(payload: bytes | None) -> BoatStatus | None:
         return None
 
     def opt_num(v: Any) -> float | None:
-        return float(v) if _finite(v) else None
+        return float(v) if is_number(v) else None
 
     boat, t, state, reason = d.get("boat"), d.get("t"), d.get("state"), d.get("reason")
     fc_mode, armed, alive = d.get("fc_mode"), d.get("fc_armed"), d.get("fc_alive")
     fields_ok = (
-        isinstance(boat, str) and is_valid_id(boat) and _finite(t) and isinstance(state, str)
+        isinstance(boat, str) and is_valid_id(boat) and is_number(t) and isinstance(state, str)
         and isinstance(reason, str) and (fc_mode is None or isinstance(fc_mode, str))
         and (armed is None or isinstance(armed, bool)) and isinstance(alive, bool)
     )  # fmt: skip

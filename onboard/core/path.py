@@ -479,6 +479,9 @@ class LegsPath:
         return np.array([f.x_m for f in frames]), np.array([f.y_m for f in frames])
 
 
+DEFAULT_TURN_RADIUS_M = 10.0  # a legs path's corner radius unless the path says otherwise
+
+
 @dataclass(frozen=True)
 class PathSpec:
     """A path as configured: local (x, y) waypoints in metres.
@@ -489,7 +492,7 @@ class PathSpec:
 
     waypoints: tuple[tuple[float, float], ...]
     kind: Literal["auto", "line", "spline", "legs"] = "auto"
-    turn_radius_m: float = 10.0  # `legs`: the radius of each corner's arc
+    turn_radius_m: float = DEFAULT_TURN_RADIUS_M  # `legs`: the radius of each corner's arc
 
     def __post_init__(self) -> None:
         n = len(self.waypoints)

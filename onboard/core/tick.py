@@ -66,7 +66,7 @@ from onboard.core.operator import (
     OperatorCommand,
     OperatorState,
 )
-from onboard.core.path import Path
+from onboard.core.path import DEFAULT_TURN_RADIUS_M, Path
 from onboard.core.peer_codec import PeerSample, StatusFlags
 from onboard.core.peer_table import PeerInbox
 from onboard.core.plan import MissionPlan, PlanRefusedError, PlanUpdate, fence_area, mission_plan
@@ -182,7 +182,7 @@ class TickSetup:
     path_source: Literal["file", "fc"] = "file"
     fence_source: Literal["file", "fc"] = "file"
     path_kind: Literal["auto", "line", "spline", "legs"] = "auto"
-    path_turn_radius_m: float = 10.0
+    path_turn_radius_m: float = DEFAULT_TURN_RADIUS_M
     # A fleet: its id, every slot (for checking a fleet mission), the boat whose FC mission is
     # the fleet's path (docs/fleet.md), and how far ahead of now that boat sets the switch.
     fleet_id: str = ""
