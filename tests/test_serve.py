@@ -50,8 +50,11 @@ BOAT = "usv1"
 def scenario(
     duration_s: float, hil: dict[str, Any], more: dict[str, Any] | None = None
 ) -> ResolvedScenario:
-    """paper-straight, shortened, with a hil section (its variants dropped)."""
+    """paper-straight, shortened, with a hil section (its variants dropped). The stand-ins here
+    send thrust from their first frame, unlike usv-onboard (neutral until armed): the bench
+    operator arms without the stick check, so a stand-in's override never races the arm."""
     base, _ = load_scenario(BASE_SCENARIO)
+    hil = {"emulator": {"arming_check": False}, **hil}
     changes = {"duration_s": duration_s, "hil": {"speed_factor": SPEED, **hil}, **(more or {})}
     merged = deep_merge(base, changes)
     return resolve_mapping(BASE_SCENARIO, "test", merged, is_variant=False)

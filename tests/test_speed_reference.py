@@ -46,16 +46,17 @@ def test_over_ground_holds_the_ground_speed_on_a_hull_with_too_little_thrust(
     for reference in ("over_ground", "through_water"):
         merged = deep_merge(
             deep_merge(base, variants["thrust-curve"]),
-            {"mission": {"speed_reference": reference}, "duration_s": 200},
+            {"mission": {"speed_reference": reference}, "duration_s": 300},
         )
         r = with_speed(resolve_mapping(HULL_MISMATCH, reference, merged, is_variant=False), 20.0)
         out = tmp_path / reference
-        doc = run_variant(r, out, progress=None)
+        run_variant(r, out, progress=None)
         truth = load_truth(out / "truth_usv1.csv")
-        steady = truth["t_s"] >= 120.0
-        # The path runs north (x): the ground speed along it.
+        steady = truth["t_s"] >= 200.0
+        # The path runs north (x): the ground speed along it, and the cross-track (y) once the
+        # estimator's split of speed and current has settled.
         speeds[reference] = float(np.mean(np.gradient(truth["x_m"], truth["t_s"])[steady]))
         if reference == "over_ground":
-            assert doc["boats"]["usv1"]["cross_track_rms_m"] <= 0.6
+            assert float(np.sqrt(np.mean(truth["y_m"][steady] ** 2))) <= 0.6
     assert speeds["over_ground"] == pytest.approx(U_D_MPS, abs=0.1), speeds
     assert speeds["through_water"] < U_D_MPS - 1.0, speeds  # what the reference prevents
