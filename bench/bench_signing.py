@@ -5,8 +5,9 @@ verifies each of its 4 neighbours' at 20 Hz: per second 20 `encode_signed` and 8
 of a signed sample (decode, identity checks, Ed25519 verification, window and replay). Timed in
 CPU time of this thread, over several rounds; the figure is the best round's median, as % of one
 core. Baselines in the same run: the same traffic unsigned (version-1 `encode` and `offer` with
-no keyring), and the library's bare Ed25519 sign and verify. Sizes: the signed sample with the
-paper's ids and with the longest ids.
+no keyring), the bare Ed25519 sign and verify of libsodium (what the boat uses) and of OpenSSL,
+and the floor they set: the same traffic's bare signatures and verifications alone. Sizes: the
+signed sample with the paper's ids and with the longest ids.
 
 Targets: sign + verify at 20 Hz from 4 neighbours <= 0.5 % of one core (what signing adds over
 the unsigned baseline), a signed sample <= 200 bytes.
@@ -23,6 +24,7 @@ import time
 from collections.abc import Callable
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+from nacl.signing import SigningKey
 
 from bench.table import Row, print_table, write_json
 from onboard.core.peer_codec import PeerSample, StatusFlags, encode, encode_signed
@@ -103,8 +105,13 @@ def main(argv: list[str] | None = None) -> int:
     pub = key.public_key()
     msg = bytes(140)
     sig = key.sign(msg)
-    raw_sign = min(_cpu_us(lambda: key.sign(msg), 500) for _ in range(3))
-    raw_verify = min(_cpu_us(lambda: pub.verify(sig, msg), 500) for _ in range(3))
+    ossl_sign = min(_cpu_us(lambda: key.sign(msg), 500) for _ in range(3))
+    ossl_verify = min(_cpu_us(lambda: pub.verify(sig, msg), 500) for _ in range(3))
+    sodium = SigningKey.generate()
+    sodium_sig = sodium.sign(msg).signature
+    sodium_pub = sodium.verify_key
+    raw_sign = min(_cpu_us(lambda: sodium.sign(msg), 500) for _ in range(3))
+    raw_verify = min(_cpu_us(lambda: sodium_pub.verify(msg, sodium_sig), 500) for _ in range(3))
     paper = encode_signed(_sample("usv1", 1, 0.0), Signer("usv1", key))
     longest = dataclasses.replace(_sample("u" * 31, 1, 0.0), fleet_id="f" * 31)
     big = encode_signed(longest, Signer("u" * 31, key))
@@ -119,8 +126,12 @@ def main(argv: list[str] | None = None) -> int:
         ("  baseline: encode [us]", base_enc, None),
         ("  offer of a signed sample [us]", offer, None),
         ("  baseline: offer of an unsigned sample [us]", base_offer, None),
-        ("  Ed25519 sign alone [us] (cryptography)", raw_sign, None),
-        ("  Ed25519 verify alone [us] (cryptography)", raw_verify, None),
+        ("  floor: the bare sign and verifications alone [% of a core]",
+         _core_pct(raw_sign, raw_verify), None),
+        ("  Ed25519 sign alone [us] (libsodium, what signs)", raw_sign, None),
+        ("  Ed25519 verify alone [us] (libsodium, what verifies)", raw_verify, None),
+        ("  baseline: Ed25519 sign alone [us] (OpenSSL)", ossl_sign, None),
+        ("  baseline: Ed25519 verify alone [us] (OpenSSL)", ossl_verify, None),
         ("signed sample, longest ids [bytes]", float(len(big)), ("<=", 200.0)),
         ("  signed sample, ids paper5/usv1 [bytes]", float(len(paper)), None),
         ("  baseline: unsigned, ids paper5/usv1 [bytes]", float(len(unsigned)), None),

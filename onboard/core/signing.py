@@ -18,8 +18,10 @@ The key id is the first 4 bytes of SHA-256 over the raw 32-byte public key, not 
 index would name different keys on either side of that moment, a fingerprint never.
 
 Pure: the keyring is built from a mapping (the file is read by `onboard.app.keys`), keys are
-objects passed in; the signing itself is the `cryptography` library's Ed25519 (no cryptography
-of our own).
+objects passed in. Keys are stored and parsed with the `cryptography` library (PKCS#8, X.509 in
+`onboard.app.keys`); signing and verification are libsodium's Ed25519 through PyNaCl, which
+verifies in about half OpenSSL's time (docs/benchmarks.md, `bench_signing`). No cryptography of
+our own.
 """
 
 from __future__ import annotations
@@ -32,9 +34,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
-from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
+from cryptography.hazmat.primitives.serialization import (
+    Encoding,
+    NoEncryption,
+    PrivateFormat,
+    PublicFormat,
+)
+from nacl.exceptions import BadSignatureError
+from nacl.signing import SigningKey, VerifyKey
 
 from onboard.core.peer_codec import KEY_ID_BYTES, SIGNATURE_BYTES, is_valid_id
 
@@ -128,16 +136,14 @@ class Keyring:
     fleet_id: str | None = None
     version: int = KEYRING_VERSION
     # key id -> (node, public key object): built once, so a verification looks up, never parses.
-    _by_key_id: dict[bytes, list[tuple[str, Ed25519PublicKey]]] = field(
+    _by_key_id: dict[bytes, list[tuple[str, VerifyKey]]] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
 
     def __post_init__(self) -> None:
         for node_id, entry in self.nodes.items():
             for raw in entry.public_keys():
-                self._by_key_id.setdefault(key_id(raw), []).append(
-                    (node_id, Ed25519PublicKey.from_public_bytes(raw))
-                )
+                self._by_key_id.setdefault(key_id(raw), []).append((node_id, VerifyKey(raw)))
 
     @classmethod
     def from_document(cls, doc: Any) -> Keyring:
@@ -207,10 +213,10 @@ class Keyring:
         return "unknown-key"
 
 
-def _verifies(key: Ed25519PublicKey, signature: bytes, data: bytes) -> bool:
+def _verifies(key: VerifyKey, signature: bytes, data: bytes) -> bool:
     try:
-        key.verify(bytes(signature), data)
-    except (InvalidSignature, ValueError, TypeError):
+        key.verify(bytes(data), bytes(signature))
+    except (BadSignatureError, ValueError, TypeError):
         return False
     return True
 
@@ -222,16 +228,20 @@ class Signer:
     node_id: str
     private_key: Ed25519PrivateKey = field(repr=False)
     key_id: bytes = field(init=False)
+    # The same key as libsodium's (its 32-byte seed), which signs.
+    _sodium_key: SigningKey = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "key_id", key_id(public_bytes(self.private_key.public_key())))
+        seed = self.private_key.private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption())
+        object.__setattr__(self, "_sodium_key", SigningKey(seed))
 
     @property
     def public_raw(self) -> bytes:
         return public_bytes(self.private_key.public_key())
 
     def sign(self, data: bytes) -> bytes:
-        return self.private_key.sign(data)
+        return self._sodium_key.sign(bytes(data)).signature
 
 
 @dataclass(frozen=True)
