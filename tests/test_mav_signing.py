@@ -220,6 +220,28 @@ def test_the_ship_file_names_its_key_relative_to_itself_and_a_public_key_refuses
     )
 
 
+def test_check_says_whether_the_link_is_signed_and_with_which_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    key = _key_file(tmp_path, 0o600)
+    args = ["--config", str(_ship_file(tmp_path, "ship1.key")), "--check", "--no-records-probe"]
+    assert onboard_main(args) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("fc signing"))
+    fingerprint = hashlib.sha256(KEY).hexdigest()[:16]
+    assert line == (
+        f"fc signing  on, key {key} (fingerprint {fingerprint}): every frame sent signed, "
+        "unsigned or badly signed frames dropped"
+    )
+    # A file checked for another machine: the key is not read, and not needed.
+    key.unlink()
+    assert onboard_main([*args, "--no-keys-probe"]) == 0
+    out = capsys.readouterr().out
+    assert f"fc signing  on, key {key} (not read: --no-keys-probe)" in out.splitlines()
+    plain = ROOT / "config" / "single-boat.yaml"
+    assert onboard_main(["--config", str(plain), "--check", "--no-records-probe"]) == 0
+    assert "fc signing  off: frames unsigned" in capsys.readouterr().out
+
+
 # ---- the signature -------------------------------------------------------------------------
 
 

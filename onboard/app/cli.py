@@ -5,6 +5,7 @@ computer; `usv-onboard trial --config ship1.yaml --manoeuvre NAME`: a sea trial
 from __future__ import annotations
 
 import argparse
+import hashlib
 import logging
 import math
 import sys
@@ -18,15 +19,18 @@ from onboard.core.path import build_path
 from onboard.core.schema import ConfigError, to_plain
 from onboard.core.vessel import VesselModel
 from onboard.io.clock import Clock, MonotonicClock, SharedClock
+from onboard.io.link_config import SigningConfig
+from onboard.io.mav_signing import load_key_file
 from onboard.io.records import RecordsDirError, records_dir_problem
 
 
 def check_report(
-    ship: ResolvedShip, full: bool = False, records_note: str = "not tried"
+    ship: ResolvedShip, full: bool = False, records_note: str = "not tried", keys_probe: bool = True
 ) -> list[str]:
     """The start-up checks' summary, without touching any hardware; with `full`, the whole
     resolved configuration too. `records_note` says what became of the records directory's
-    probe (:func:`onboard.io.records.records_dir_problem`, which the caller runs)."""
+    probe (:func:`onboard.io.records.records_dir_problem`, which the caller runs); `keys_probe`
+    False reads no key file (`--no-keys-probe`)."""
     cfg = ship.config
     vessel = VesselModel(ship.vessel)
     path = build_path(ship.path)
@@ -53,6 +57,7 @@ def check_report(
         f"|T_r| <= {lim.max_yaw_moment_nm or math.inf:.1f} N m",
         f"link        {cfg.link.device} @ {cfg.link.baud} baud, sysid {cfg.link.source_system}, "
         f"{cfg.link.command} at {cfg.link.command_rate_hz:.0f} Hz",
+        "fc signing  " + _signing_line(cfg.link.signing, keys_probe),
         f"failsafe    no telemetry {fs.link_timeout_s:g} s, no FC heartbeat "
         f"{cfg.link.heartbeat_timeout_s:g} s, no fix {fs.gnss_timeout_s:g} s, "
         f"recovery {fs.recovery_s:g} s",
@@ -75,6 +80,21 @@ def check_report(
         ]
     lines.append("checks      OK")
     return lines
+
+
+def _signing_line(signing: SigningConfig | None, keys_probe: bool) -> str:
+    """MAVLink 2 signing on the flight-controller link, and which key (docs/mavlink-signing.md):
+    the key's fingerprint (SHA-256 of the secret, first 8 bytes) tells two machines' keys apart
+    without showing either."""
+    if signing is None:
+        return "off: frames unsigned, any sender on the link is taken (link.signing)"
+    if not keys_probe:
+        return f"on, key {signing.key_file} (not read: --no-keys-probe)"
+    fingerprint = hashlib.sha256(load_key_file(signing.key_file)).hexdigest()[:16]
+    return (
+        f"on, key {signing.key_file} (fingerprint {fingerprint}): every frame sent signed, "
+        "unsigned or badly signed frames dropped"
+    )
 
 
 def _thrust_lags(ship: ResolvedShip) -> str:
@@ -309,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 return 2
             note = "a run can create its directory here"
-        print("\n".join(check_report(ship, args.full, note)))
+        print("\n".join(check_report(ship, args.full, note, not args.no_keys_probe)))
         return 0
 
     from onboard.app.loop import ignore_late_signals, install_signal_handlers, run

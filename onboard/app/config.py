@@ -348,15 +348,16 @@ def with_thruster_limits(cfg: AutopilotConfig, thrusters: ThrusterConfig) -> Aut
     return dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, limits=limits))
 
 
-def _with_signing_key(cfg: ShipConfig, file: Path) -> ShipConfig:
-    """`link.signing.key_file` relative to the ship file, and the key in it usable (a key the
-    file's group or others can read refuses the file: docs/mavlink-signing.md)."""
+def _with_signing_key(cfg: ShipConfig, file: Path, probe: bool = True) -> ShipConfig:
+    """`link.signing.key_file` relative to the ship file, and (`probe`) the key in it usable (a
+    key the file's group or others can read refuses the file: docs/mavlink-signing.md)."""
     signing = cfg.link.signing
     if signing is None:
         return cfg
     key_file = (file.parent / signing.key_file).absolute()
     try:
-        load_key_file(key_file)
+        if probe:
+            load_key_file(key_file)
     except SigningKeyError as exc:
         raise ConfigError(str(file), "link.signing.key_file", str(exc)) from exc
     signing = dataclasses.replace(signing, key_file=str(key_file))
@@ -370,7 +371,7 @@ def load_ship(path: str | Path, keys_probe: bool = True) -> ResolvedShip:
     machine); such a ResolvedShip has no keys and cannot run."""
     file = Path(path)
     source = str(file)
-    cfg = _with_signing_key(build(ShipConfig, load_yaml_file(file), source), file)
+    cfg = _with_signing_key(build(ShipConfig, load_yaml_file(file), source), file, keys_probe)
     vessel_file = (file.parent / cfg.vessel).resolve()
     if not vessel_file.is_file():
         raise ConfigError(source, "vessel", f"vessel file {str(vessel_file)!r} does not exist")
