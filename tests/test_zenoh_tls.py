@@ -25,6 +25,7 @@ from hil.rogue import self_signed_identity
 from onboard.app.keys import add_node, init_fleet, node_dir
 from onboard.core.peer_codec import PeerSample, StatusFlags, encode
 from onboard.core.peer_table import PeerTable
+from onboard.core.tick import SEVERITY_NOTICE, SEVERITY_WARNING
 from onboard.io.fleet_agent import NO_LINK_WARN_S, FleetAgent, transport_security
 from onboard.io.peers import FleetLink, LinkEvent
 from onboard.io.zenoh_config import (
@@ -353,12 +354,19 @@ def test_a_boat_that_reaches_nobody_says_so(caplog: pytest.LogCaptureFixture) ->
     agent.note_links()
     assert caplog.text.count("no link to any peer 5 s after opening") == 1
     assert link.counters["no-link-after-open"] == 1
+    # The ground station is told too, once, in a STATUSTEXT's 50 characters.
+    assert agent.take_texts() == [(SEVERITY_WARNING, "USV fleet: no link to any peer (certs?)")]
+    assert agent.take_texts() == []
     link.events = [LinkEvent(True, "ab" * 16, "usv2", "tls/127.0.0.1:1")]
     agent.note_links()
     assert agent.linked_names() == ["usv2"] and "link up" in caplog.text
+    assert agent.take_texts() == [(SEVERITY_NOTICE, "USV fleet: linked again (usv2)")]
     link.events = [LinkEvent(False, "ab" * 16, "usv2", "tls/127.0.0.1:1")]
     agent.note_links()
     assert "every link went down" in caplog.text and agent.linked_names() == []
+    assert agent.take_texts() == [(SEVERITY_WARNING, "USV fleet: no link to any peer")]
+    agent.note_links()
+    assert agent.take_texts() == []
 
 
 # --------------------------------------------------------------------------- the ship file

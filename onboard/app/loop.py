@@ -159,6 +159,10 @@ class Onboard:
                 # The same events for a base station's log, stamped with fleet time.
                 event = FleetEvent(self.cfg.boat_id, self._t_fleet_s, severity, text)
                 self.fleet.link.publish_event(encode_event(event))
+        if self.fleet is not None:
+            # The fleet link's own news (no peer reached, linked again): the ground station's.
+            for severity, text in self.fleet.take_texts():
+                self.link.send_statustext(severity, text)
         for ack in result.command_acks:
             self.link.send_command_ack(ack)
         if result.mission_reload:

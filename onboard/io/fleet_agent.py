@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 from onboard.core.coordinator import Coordinator
 from onboard.core.peer_table import PeerInbox
 from onboard.core.stats import median_p99
+from onboard.core.tick import SEVERITY_NOTICE, SEVERITY_WARNING
 from onboard.io.peers import FleetLink, LinkEvent
 from onboard.io.zenoh_config import FleetAccess, TlsFiles, TransportSecurity
 
@@ -78,6 +79,8 @@ class FleetAgent:
         self._up: dict[tuple[str, str], LinkEvent] = {}
         self._ever_linked = False
         self._said_alone = False
+        # (severity, text) for the ground station: the shell sends them as STATUSTEXT.
+        self._texts: list[tuple[int, str]] = []
 
     def take(self, t_fleet_s: float) -> PeerInbox:
         """The link's payloads for this tick (`FleetLink.take`), after noting its links."""
@@ -85,14 +88,17 @@ class FleetAgent:
         return self.link.take(t_fleet_s)
 
     def note_links(self) -> None:
-        """Log each link up and down, with the peer's certificate name, and say once when no
-        link is up NO_LINK_WARN_S after opening, or when the last one goes."""
+        """Log each link up and down, with the peer's certificate name, and say once (log and
+        `take_texts`) when no link is up NO_LINK_WARN_S after opening, or when the last one
+        goes, and again when a link comes back after that."""
         counters = self.link.counters
         for event in self.link.take_link_events():
             name = event.cert_name or "no certificate"
             if event.up:
                 self._up[(event.zid, event.remote)] = event
                 self._ever_linked = True
+                if self._said_alone:
+                    self._texts.append((SEVERITY_NOTICE, f"USV fleet: linked again ({name})"))
                 self._said_alone = False
                 counters["linked"] += 1
                 log.info("fleet: link up to %s (%s, %s)", event.zid[:8], name, event.remote)
@@ -104,6 +110,7 @@ class FleetAgent:
             return
         if self._ever_linked:
             log.warning("fleet: no link to any peer (every link went down)")
+            self._texts.append((SEVERITY_WARNING, "USV fleet: no link to any peer"))
         elif waited_s >= NO_LINK_WARN_S:
             counters["no-link-after-open"] += 1
             log.warning(
@@ -111,9 +118,15 @@ class FleetAgent:
                 "or refusing our certificate: see docs/transport-security.md)",
                 waited_s,
             )
+            self._texts.append((SEVERITY_WARNING, "USV fleet: no link to any peer (certs?)"))
         else:
             return
         self._said_alone = True
+
+    def take_texts(self) -> list[tuple[int, str]]:
+        """What `note_links` has to say to the ground station since the last call."""
+        out, self._texts = self._texts, []
+        return out
 
     def linked_names(self) -> list[str]:
         """The certificate names (or zids on plain TCP) of the peers linked right now."""
