@@ -1,8 +1,10 @@
 """`usv-base --fleet FLEET.yaml [--listen 127.0.0.1:8080] ...`: the base station
 (docs/base-station.md).
 
-Joins the fleet's Zenoh network (peer by default; router where the radio needs one), serves the
-page and the API, prints the page's address, and on SIGTERM or SIGINT closes the web server and
+Joins the fleet's Zenoh network (peer by default; router where the radio needs one) as the boats
+do: mutual TLS with the fleet CA and its access control on a secure fleet, plain TCP only where
+the fleet file says `security: {insecure: true}` (docs/transport-security.md). Serves the page
+and the API, prints the page's address, and on SIGTERM or SIGINT closes the web server and
 then the Zenoh session (on every exit path: a session with callbacks left open hangs the exit).
 """
 
@@ -17,15 +19,18 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from aiohttp import web
+from cryptography import x509
 
 from base.fleet_file import load_fleet, load_security
 from base.fleet_view import BaseFleet
 from base.server import BaseStation, FleetClock, UtcClock, make_app
 from base.zenoh_link import ZenohBaseLink
+from onboard.app.keys import certificate_fingerprint
 from onboard.core.peer_codec import is_valid_id
 from onboard.core.schema import ConfigError
 from onboard.io.clock import SharedClock
-from onboard.io.zenoh_config import ZenohConfig
+from onboard.io.fleet_agent import transport_for
+from onboard.io.zenoh_config import TransportSecurity, ZenohConfig
 
 log = logging.getLogger("usv-base")
 
@@ -135,10 +140,26 @@ async def serve(
         await runner.cleanup()
 
 
-def _describe(fleet: BaseFleet, link: ZenohBaseLink, cfg: ZenohConfig) -> str:
+def _transport(security: TransportSecurity | None) -> str:
+    """The start-up line's word on the link: the fleet CA by its SHA-256 fingerprint (what the
+    keyring's certificates chain to), so an operator sees which fleet's CA the base trusts."""
+    if security is None:
+        return "plain TCP (insecure)"
+    try:
+        ca = x509.load_pem_x509_certificate(Path(security.tls.ca_cert).read_bytes())
+        fingerprint = certificate_fingerprint(ca)
+    except (OSError, ValueError) as exc:  # checked at load; gone or changed since
+        fingerprint = f"unreadable ({exc})"
+    return f"mutual TLS, fleet CA sha256 {fingerprint}"
+
+
+def _describe(
+    fleet: BaseFleet, link: ZenohBaseLink, cfg: ZenohConfig, security: TransportSecurity | None
+) -> str:
     return (
         f"usv-base: zenoh {cfg.mode}, listen {list(cfg.listen)}, connect {list(cfg.connect)}, "
-        f"lease {link.lease_s:g} s wall; keys {cfg.key_prefix}/{fleet.fleet_id}/..."
+        f"lease {link.lease_s:g} s wall; keys {cfg.key_prefix}/{fleet.fleet_id}/...; "
+        f"{_transport(security)}"
     )
 
 
@@ -192,14 +213,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         clock = rig
     speed = args.speed if args.speed is not None else (rig.speed_factor() if rig else 1.0)
-    link = ZenohBaseLink(zcfg, fleet.fleet_id, wall_time_scale=speed if speed > 0 else 1.0)
+    transport = transport_for(security, fleet.fleet_id, fleet.mission_master)
+    try:
+        link = ZenohBaseLink(
+            zcfg, fleet.fleet_id, wall_time_scale=speed if speed > 0 else 1.0, security=transport
+        )
+    except ValueError as exc:  # a plain endpoint on a secure fleet: refused, as a boat does
+        if rig is not None:
+            rig.close()
+        print(f"usv-base: zenoh: {str(exc).removeprefix('zenoh: ')}", file=sys.stderr)
+        return 2
     try:
         try:
             link.open()
         except Exception as exc:  # zenoh's own error type: an endpoint it cannot listen on
             print(f"usv-base: zenoh: {exc}", file=sys.stderr)
             return 1
-        print(_describe(fleet, link, zcfg), flush=True)
+        print(_describe(fleet, link, zcfg, transport), flush=True)
         station = BaseStation(fleet, link, clock, base_id, args.tiles, security)
         asyncio.run(_run(station, args.listen, quiet=not args.verbose))
     except OSError as exc:  # the address is taken, or Zenoh cannot listen

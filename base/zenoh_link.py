@@ -17,6 +17,12 @@ and publishes mission documents on `{prefix}/{fleet}/mission` and fleet commands
 `{prefix}/{fleet}/command`. It holds no liveliness token: it is not a boat, and a boat's peer
 table would count its token as an unknown one.
 
+Transport: plain TCP on an insecure fleet; on a secure one mutual TLS with the fleet CA and the
+fleet's access control, exactly as a boat's session (`onboard.io.zenoh_config.zenoh_settings`,
+docs/transport-security.md): the base's certificate (role "base" in the keyring) is what lets it
+put the mission and commands, and every endpoint must be `tls/`. Zenoh's own warnings go to
+stderr then, as on a boat: a refused handshake leaves no other trace.
+
 Wall time: on the rig, Zenoh's lease and reconnect period are divided by the rig's speed factor
 with the boats' floors (`onboard.io.peers.scaled_timing`), so the base's session lives by the
 same rule as the boats'.
@@ -40,6 +46,7 @@ from onboard.io.peers import (
     build_zenoh_config,
     close_session,
     command_key,
+    enable_zenoh_warnings,
     event_key,
     mission_ack_key,
     mission_key,
@@ -48,7 +55,7 @@ from onboard.io.peers import (
     state_key,
     status_key,
 )
-from onboard.io.zenoh_config import ZenohConfig
+from onboard.io.zenoh_config import TransportSecurity, ZenohConfig, zenoh_settings
 
 if TYPE_CHECKING:
     import zenoh
@@ -76,13 +83,20 @@ class ZenohBaseLink:
         fleet_id: str,
         wall_time_scale: float = 1.0,
         queue_len: int = QUEUE_LEN,
+        security: TransportSecurity | None = None,
     ) -> None:
+        """`security`: mutual TLS and the fleet's access control (`transport_for`); None runs
+        plain TCP (a fleet file's `insecure: true`). A ValueError names what cannot be used:
+        a plain endpoint or multicast scouting on a secure fleet is refused here, before any
+        session, as a boat refuses it."""
         if not is_valid_id(fleet_id):
             raise ValueError(f"fleet_id: not a valid id ({fleet_id!r})")
         if queue_len < 1:
             raise ValueError(f"queue_len: must be >= 1 (got {queue_len})")
         self.lease_s, self.connect_retry_s = scaled_timing(cfg, wall_time_scale)
+        zenoh_settings(cfg, 1000, 200, security)  # checked only: open() builds the real one
         self.cfg = cfg
+        self.security = security
         self.fleet_id = fleet_id
         self.wall_time_scale = wall_time_scale
         prefix = cfg.key_prefix
@@ -123,7 +137,9 @@ class ZenohBaseLink:
         if self._opened:
             raise RuntimeError("ZenohBaseLink.open: already opened (a link opens once)")
         self._opened = True
-        session = zenoh.open(build_zenoh_config(self.cfg, self.wall_time_scale))
+        if self.security is not None:
+            enable_zenoh_warnings()
+        session = zenoh.open(build_zenoh_config(self.cfg, self.wall_time_scale, self.security))
         self._session = session
         atexit.register(self.close)
         try:

@@ -52,6 +52,7 @@ from hil.shipfiles import (
     write_resolved_scenario,
 )
 from onboard.app.config import with_thruster_limits
+from onboard.app.keys import node_dir
 from onboard.core.peer_table import NOT_REJECTIONS
 from onboard.core.schema import ConfigError, to_plain
 from onboard.io.clock import SharedClock
@@ -161,12 +162,15 @@ def run_variant(
     ]  # fmt: skip
     with_rogue = cfg.hil.rogue_rate_hz > 0.0 and fleet
     rogue = Child("rogue", rogue_argv, out_dir / "rogue.log") if with_rogue else None
-    base = (
-        BaseRun(cfg.base, out_dir / "fleet.yaml", out_dir, clock_path, endpoints,
-                cfg.hil.speed_factor, free_tcp_ports(1)[0])
-        if cfg.base is not None
-        else None
-    )  # fmt: skip
+    base = None
+    if cfg.base is not None:
+        # Dialling the boats' listeners: TLS endpoints on a secure fleet, as the boats' own.
+        base = BaseRun(cfg.base, out_dir / "fleet.yaml", out_dir, clock_path, endpoints,
+                       cfg.hil.speed_factor, free_tcp_ports(1)[0])  # fmt: skip
+        if cfg.hil.security == "secure":
+            # Its own node directory (make_fleet_keys), as each boat's fleet.keys_dir: the
+            # fleet file's security section names no keys_dir on the rig.
+            base.child.argv += ["--keys", str(node_dir(out_dir / "keys", cfg.base.id))]
     wall0 = time.monotonic()
     # The records' run directories are named by this clock (UTC, to the second).
     started_utc = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")

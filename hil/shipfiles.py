@@ -11,8 +11,9 @@ the rig resolved it, as a scenario file of its own.
 A secure fleet (`hil.security: secure`, docs/transport-security.md) gets its keys made for the
 run in the variant's directory (`keys/`, the keys API's layout), TLS endpoints, and in each ship
 file `fleet.keys_dir` naming that boat's node directory (at sea each boat has its own
-/etc/usv/keys); its rogue gets the identities it attacks with (`rogue/`): a copy of the
-insider's certificate and TLS key, and a self-signed certificate.
+/etc/usv/keys); a base station its own node directory (role "base", for `usv-base --keys`);
+its rogue gets the identities it attacks with (`rogue/`): a copy of the insider's certificate
+and TLS key, and a self-signed certificate.
 """
 
 from __future__ import annotations
@@ -102,10 +103,6 @@ def check_rig_scenario(r: ResolvedScenario) -> None:
             raise ConfigError(str(r.source), key, f"not boats of the scenario: {unknown}")
     if hil.security != "none" and not is_fleet(cfg):
         raise ConfigError(str(r.source), "hil.security", "a lone boat has no fleet link")
-    if hil.security == "secure" and cfg.base is not None:
-        raise ConfigError(
-            str(r.source), "hil.security", "secure: the rig gives no keys to a base station"
-        )
     drop = cfg.hil.peer_drop
     if drop is None:
         return
@@ -158,18 +155,23 @@ def fleet_file_for(r: ResolvedScenario) -> dict[str, Any]:
 @dataclass(frozen=True)
 class RigKeys:
     """A secure run's keys: the fleet key directory (`keys_dir/nodes/<boat>` is what each boat
-    gets), and the rogue's identities (None where the run has no insider)."""
+    gets), the base station's node directory (None without a base), and the rogue's identities
+    (None where the run has no insider)."""
 
     keys_dir: Path
     stranger_dir: Path
     insider_dir: Path | None
+    base_dir: Path | None = None
 
 
 def make_fleet_keys(r: ResolvedScenario, out_dir: Path) -> RigKeys:
     """The fleet's keys for this run, made afresh with the keys API (a CA, each boat's
-    certificate for 127.0.0.1 and signing key), and the rogue's identities: a copy of the
+    certificate for 127.0.0.1 and signing key, and the base station's, role "base", when the
+    scenario has one: `usv-onboard keys add-base`), and the rogue's identities: a copy of the
     insider's certificate and TLS key only (not its signing key), and a self-signed certificate
-    for the first boat the rogue spoofs."""
+    for the first boat the rogue spoofs. Every node directory holds the whole keyring (the keys
+    API rewrites each one at every add), so each boat's access control lets the base put the
+    mission and commands (`onboard.io.fleet_agent.transport_security`)."""
     from hil.rogue import self_signed_identity
     from onboard.app.keys import TLS_CERT, TLS_KEY, add_node, init_fleet, node_dir
 
@@ -181,6 +183,9 @@ def make_fleet_keys(r: ResolvedScenario, out_dir: Path) -> RigKeys:
     init_fleet(keys_dir, fleet_id_of(r))
     for boat in cfg.boats:
         add_node(keys_dir, boat, "boat", ips=("127.0.0.1",))
+    base_dir = None
+    if cfg.base is not None:
+        base_dir = add_node(keys_dir, cfg.base.id, "base", ips=("127.0.0.1",))
     victim = (*cfg.hil.rogue_spoof, *cfg.boats)[0]
     stranger = self_signed_identity(rogue_dir / "self-signed", victim, ips=("127.0.0.1",))
     insider = None
@@ -189,7 +194,7 @@ def make_fleet_keys(r: ResolvedScenario, out_dir: Path) -> RigKeys:
         insider.mkdir(parents=True)
         for name in (TLS_CERT, TLS_KEY):
             shutil.copy2(node_dir(keys_dir, cfg.hil.rogue_insider) / name, insider / name)
-    return RigKeys(keys_dir, stranger, insider)
+    return RigKeys(keys_dir, stranger, insider, base_dir)
 
 
 def fleet_sections_for(

@@ -272,12 +272,13 @@ def test_usv_base_runs_on_the_rig_clock_and_stops_cleanly(
     from onboard.app.keys import add_node, init_fleet
 
     clock_path, _ = rig_clock
-    # The shipped fleet file is secure: the base gets keys of its own (docs/security.md).
+    # The shipped fleet file is secure: the base gets keys of its own (docs/security.md) and
+    # listens on TLS, as a boat of that fleet must.
     init_fleet(tmp_path / "keys", "paper5")
     base_keys = add_node(tmp_path / "keys", "base", "base")
     argv = [
         sys.executable, "-m", "base.cli", "--fleet", str(FLEET_FILE), "--listen", "127.0.0.1:0",
-        "--zenoh-listen", endpoint(free_port()), "--clock", str(clock_path),
+        "--zenoh-listen", f"tls/127.0.0.1:{free_port()}", "--clock", str(clock_path),
         "--keys", str(base_keys),
     ]  # fmt: skip
     proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -301,6 +302,7 @@ def test_usv_base_runs_on_the_rig_clock_and_stops_cleanly(
         # The rig's speed factor (4) scales the lease to its 0.5 s floor; the fleet file names
         # no base_station, which it says.
         assert "lease 0.5 s wall" in text and "base_station names none" in text
+        assert "mutual TLS, fleet CA sha256 " in text, text
         url = text.split("page at ")[1].split()[0]
         with urllib.request.urlopen(f"{url}api/state", timeout=5.0) as resp:
             snap = json.loads(resp.read())
