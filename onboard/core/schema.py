@@ -109,10 +109,15 @@ def integer(
 # --------------------------------------------------------------------------- loading YAML
 
 
+# libyaml's parser where PyYAML was built with it (the wheels are): the same safe loader, several
+# times faster than the pure-Python one, which is most of what loading a ship file costs.
+_SAFE_LOADER: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 def load_yaml_text(text: str, source: str = "<string>") -> dict[str, Any]:
     """Parse YAML text that must hold a mapping at the top level."""
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_SAFE_LOADER)
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
