@@ -44,7 +44,9 @@ class BaseRun:
         connect: list[str],
         speed_factor: float,
         port: int,
+        keys_dir: Path | None = None,
     ) -> None:
+        """`keys_dir`: the base's own key directory on a secure fleet (usv-base --keys)."""
         self.spec = spec
         self.url = f"http://127.0.0.1:{port}"
         argv = [
@@ -52,6 +54,7 @@ class BaseRun:
             "--listen", f"127.0.0.1:{port}", "--id", spec.id, "--clock", str(clock_path),
             "--speed", str(speed_factor), "--zenoh-connect", ",".join(connect),
             *(["--tiles", spec.tiles_url] if spec.tiles_url else []),
+            *(["--keys", str(keys_dir)] if keys_dir is not None else []),
         ]  # fmt: skip
         self.child = Child("base", argv, out_dir / "base.log")
         self.actions: list[dict[str, Any]] = []

@@ -165,12 +165,13 @@ def run_variant(
     base = None
     if cfg.base is not None:
         # Dialling the boats' listeners: TLS endpoints on a secure fleet, as the boats' own.
+        # On a secure fleet its own node directory (make_fleet_keys), as each boat's
+        # fleet.keys_dir: the fleet file's security section names no keys_dir on the rig.
+        base_keys = (
+            node_dir(out_dir / "keys", cfg.base.id) if cfg.hil.security == "secure" else None
+        )
         base = BaseRun(cfg.base, out_dir / "fleet.yaml", out_dir, clock_path, endpoints,
-                       cfg.hil.speed_factor, free_tcp_ports(1)[0])  # fmt: skip
-        if cfg.hil.security == "secure":
-            # Its own node directory (make_fleet_keys), as each boat's fleet.keys_dir: the
-            # fleet file's security section names no keys_dir on the rig.
-            base.child.argv += ["--keys", str(node_dir(out_dir / "keys", cfg.base.id))]
+                       cfg.hil.speed_factor, free_tcp_ports(1)[0], base_keys)  # fmt: skip
     wall0 = time.monotonic()
     # The records' run directories are named by this clock (UTC, to the second).
     started_utc = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
