@@ -2,8 +2,8 @@
 variant, meets the thresholds hil/report.py states for it (the noisy hil-straight thresholds,
 and a signed mean speed error within 0.05 m/s through the water), with the vessel file the
 same linear one in all of them. About 25 s of wall time per variant at 20x: `-m full`.
-tests/test_speed_reference.py runs the hardest variant (`thrust-curve`) in the default set,
-with the drag error on and off."""
+tests/test_speed_reference.py (`-m full` too) runs the hardest variant (`thrust-curve`) with
+each speed reference and with the drag error on and off."""
 
 from __future__ import annotations
 

@@ -36,6 +36,7 @@ def test_the_through_water_speed_of_each_reference() -> None:
 
 
 @pytest.mark.rig
+@pytest.mark.full  # three 300 s rig runs, about 50 s of wall time
 def test_speed_on_a_hull_with_too_little_thrust(tmp_path: Path) -> None:
     """hull-mismatch `thrust-curve` (thrust n|n|: far less than the vessel file's at part
     throttle) in the rig: over ground, the boat makes u_d along the path; through the water it
