@@ -169,6 +169,35 @@ def test_expiry_warning_within_30_days(tmp_path: Path) -> None:
     assert "expired" in warnings[0]
 
 
+def test_renew_issues_a_new_certificate_and_keeps_the_signing_key(tmp_path: Path) -> None:
+    d = tmp_path / "f"
+    keys.init_fleet(d, "f")
+    out = keys.add_node(d, "usv1", "boat", days=20)
+    before = keys.load_node_keys(out, "usv1")
+    _, warnings = keys.key_report(before)
+    assert warnings == [
+        f"{before.tls_cert}: expires on {cert(before.tls_cert).not_valid_after_utc:%Y-%m-%d}, "
+        "in 20 days: usv-onboard keys renew FLEET_DIR usv1, and install it"
+    ]
+    old_cert = cert(before.tls_cert)
+    assert keys.renew(d, "usv1", ips=("10.42.0.9",)) == out
+    after = keys.load_node_keys(out, "usv1")
+    new_cert = cert(after.tls_cert)
+    assert new_cert.serial_number != old_cert.serial_number
+    assert new_cert.subject == old_cert.subject
+    sans = new_cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert ipaddress.ip_address("10.42.0.9") in sans.get_values_for_type(x509.IPAddress)
+    # The keyring records the new certificate; the signing key is the same one.
+    assert after.keyring.nodes["usv1"].certificate_fingerprint == keys.certificate_fingerprint(
+        new_cert
+    )
+    assert after.signer.public_raw == before.signer.public_raw
+    assert keys.key_report(after)[1] == []
+    assert mode(out / "tls.key") == 0o600
+    with pytest.raises(KeyFileError, match="no node usv9"):
+        keys.renew(d, "usv9")
+
+
 def test_the_commands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from onboard.app.cli import main
 
@@ -180,6 +209,8 @@ def test_the_commands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     assert keys.load_keyring(d / "keyring.yaml").nodes["base"].role == "base"
     assert main(["keys", "rotate", str(d), "usv3"]) == 0
     assert main(["keys", "rotate", str(d), "usv3", "--promote"]) == 0
+    assert main(["keys", "renew", str(d), "usv3", "--ip", "10.0.0.3", "--days", "365"]) == 0
+    assert "usv3: new TLS certificate" in capsys.readouterr().out
     capsys.readouterr()
     assert main(["keys", "add-boat", str(d), "usv3"]) == 2
     err = capsys.readouterr().err

@@ -283,8 +283,8 @@ def main(argv: list[str] | None = None) -> int:
         prog="usv-onboard",
         description=__doc__,
         epilog="usv-onboard trial --config FILE --manoeuvre speed-steps|zigzag|spin: a sea "
-        "trial (usv-onboard trial --help); usv-onboard keys init-fleet|add-boat|add-base|rotate: "
-        "the fleet's keys (usv-onboard keys --help)",
+        "trial (usv-onboard trial --help); usv-onboard keys "
+        "init-fleet|add-boat|add-base|renew|rotate: the fleet's keys (usv-onboard keys --help)",
     )
     parser.add_argument("--config", required=True, help="ship file (e.g. /etc/usv/ship1.yaml)")
     parser.add_argument(

@@ -24,6 +24,7 @@ keys and signatures are the `cryptography` library's; nothing here is cryptograp
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import hashlib
 import ipaddress
@@ -390,6 +391,33 @@ def add_node(
     return out
 
 
+def renew(dir: Path, node_id: str, ips: Sequence[str] = (), days: int = 825) -> Path:
+    """A node's TLS certificate renewed (a certificate expiring, or new addresses for its SANs):
+    a new TLS key and CA-signed certificate with the same name, the keyring's fingerprint of it
+    updated; its signing key is kept. Returns the node's directory. Peers check the chain to the
+    CA, not the fingerprint, so the old and new certificates both link while the change is
+    installed."""
+    dir = Path(dir)
+    if not 1 <= days <= 36500:
+        raise KeyFileError(f"--days {days}: must be 1..36500")
+    keyring = load_keyring(dir / KEYRING)
+    entry = keyring.nodes.get(node_id)
+    if entry is None:
+        raise KeyFileError(f"{dir / KEYRING}: no node {node_id} (add it first)")
+    ca_cert, ca_key = _load_ca(dir)
+    out = node_dir(dir, node_id)
+    out.mkdir(parents=True, exist_ok=True)
+    os.chmod(out, 0o700)
+    tls_key = ec.generate_private_key(ec.SECP256R1())
+    cert = _node_cert(ca_cert, ca_key, node_id, tls_key, ips, days)
+    _write_private(out / TLS_KEY, tls_key)
+    _write_cert(out / TLS_CERT, cert)
+    _write_cert(out / CA_CERT, ca_cert)
+    new = dataclasses.replace(entry, certificate_fingerprint=certificate_fingerprint(cert))
+    _save_keyring(dir, Keyring({**keyring.nodes, node_id: new}, keyring.fleet_id))
+    return out
+
+
 def rotate(dir: Path, node_id: str) -> Path:
     """Step 1 of a signing-key rotation: a new key, kept in the node's directory as
     `sign.next.key` and listed as the node's `next_signing_key`, which every receiver accepts
@@ -510,13 +538,15 @@ def key_report(keys: NodeKeys, now: dt.datetime | None = None) -> tuple[list[str
             f"keys        {label} {path}: sha256 {certificate_fingerprint(cert)[:16]}..., "
             f"valid until {end:%Y-%m-%d} ({left_days:.0f} days)"
         )
+        fix = (
+            f"usv-onboard keys renew FLEET_DIR {keys.node_id}, and install it"
+            if label == "tls"
+            else "a new fleet CA, and every node's keys from it"
+        )
         if left_days < 0:
-            warnings.append(f"{path}: expired on {end:%Y-%m-%d}: issue and install a new one")
+            warnings.append(f"{path}: expired on {end:%Y-%m-%d}: {fix}")
         elif left_days < EXPIRY_WARNING_DAYS:
-            warnings.append(
-                f"{path}: expires on {end:%Y-%m-%d}, in {left_days:.0f} days: issue and "
-                "install a new one"
-            )
+            warnings.append(f"{path}: expires on {end:%Y-%m-%d}, in {left_days:.0f} days: {fix}")
     if certificate_fingerprint(_load_cert(keys.tls_cert)) != entry.certificate_fingerprint:
         warnings.append(f"{keys.tls_cert}: not the certificate the keyring records for this node")
     kid = keys.signer.key_id.hex()
@@ -639,7 +669,7 @@ def resolve_security(
 
 
 def main(argv: list[str]) -> int:
-    """`usv-onboard keys init-fleet|add-boat|add-base|rotate|show ...`; exit 2 on an error."""
+    """`usv-onboard keys init-fleet|add-boat|add-base|renew|rotate ...`; exit 2 on an error."""
     parser = argparse.ArgumentParser(
         prog="usv-onboard keys",
         description="Make and manage a fleet's keys (docs/security.md). DIR is the fleet key "
@@ -661,6 +691,14 @@ def main(argv: list[str]) -> int:
         )  # fmt: skip
         p.add_argument("--days", type=int, default=825, help="certificate validity (825)")
         p.set_defaults(role=role)
+    p = sub.add_parser("renew", help="a node's TLS certificate issued again (same signing key)")
+    p.add_argument("dir", type=Path)
+    p.add_argument("node_id")
+    p.add_argument(
+        "--ip", action="append", default=[], metavar="A.B.C.D",
+        help="an IP address the node is reached at, as a SAN (repeatable)",
+    )  # fmt: skip
+    p.add_argument("--days", type=int, default=825, help="certificate validity (825)")
     p = sub.add_parser(
         "rotate", help="a new signing key listed as next; --promote: make it current"
     )
@@ -680,6 +718,13 @@ def main(argv: list[str]) -> int:
             print(
                 f"install it on {args.node_id} as /etc/usv/keys "
                 f"(deploy/install.sh --keys {out}), and the new keyring.yaml on every node"
+            )
+        elif args.cmd == "renew":
+            out = renew(args.dir, args.node_id, args.ip, args.days)
+            print(f"{args.node_id}: new TLS certificate {out / TLS_CERT}")
+            print(
+                f"install {out} on {args.node_id} (deploy/install.sh --keys {out}), and the "
+                "new keyring.yaml on every node"
             )
         elif args.promote:
             out = promote(args.dir, args.node_id)
