@@ -353,6 +353,23 @@ def _node_cert(
     )
 
 
+def _issue_tls(
+    dir: Path, node_id: str, ips: Sequence[str], days: int
+) -> tuple[Path, x509.Certificate]:
+    """The node's directory with a new TLS key, its CA-signed certificate and the CA's
+    certificate written in it: (the directory, the certificate)."""
+    ca_cert, ca_key = _load_ca(dir)
+    out = node_dir(dir, node_id)
+    out.mkdir(parents=True, exist_ok=True)
+    os.chmod(out, 0o700)
+    tls_key = ec.generate_private_key(ec.SECP256R1())
+    cert = _node_cert(ca_cert, ca_key, node_id, tls_key, ips, days)
+    _write_private(out / TLS_KEY, tls_key)
+    _write_cert(out / TLS_CERT, cert)
+    _write_cert(out / CA_CERT, ca_cert)
+    return out, cert
+
+
 def add_node(
     dir: Path,
     node_id: str,
@@ -372,17 +389,9 @@ def add_node(
     keyring = load_keyring(dir / KEYRING)
     if node_id in keyring.nodes:
         raise KeyFileError(f"{dir / KEYRING}: {node_id} is in the keyring already")
-    ca_cert, ca_key = _load_ca(dir)
-    out = node_dir(dir, node_id)
-    out.mkdir(parents=True, exist_ok=True)
-    os.chmod(out, 0o700)
-    tls_key = ec.generate_private_key(ec.SECP256R1())
-    cert = _node_cert(ca_cert, ca_key, node_id, tls_key, ips, days)
+    out, cert = _issue_tls(dir, node_id, ips, days)
     sign_key = Ed25519PrivateKey.generate()
-    _write_private(out / TLS_KEY, tls_key)
-    _write_cert(out / TLS_CERT, cert)
     _write_private(out / SIGN_KEY, sign_key)
-    _write_cert(out / CA_CERT, ca_cert)
     (out / SIGN_NEXT_KEY).unlink(missing_ok=True)
     entry = NodeEntry(
         node_id, role, public_bytes(sign_key.public_key()), None, certificate_fingerprint(cert)
@@ -404,15 +413,7 @@ def renew(dir: Path, node_id: str, ips: Sequence[str] = (), days: int = 825) -> 
     entry = keyring.nodes.get(node_id)
     if entry is None:
         raise KeyFileError(f"{dir / KEYRING}: no node {node_id} (add it first)")
-    ca_cert, ca_key = _load_ca(dir)
-    out = node_dir(dir, node_id)
-    out.mkdir(parents=True, exist_ok=True)
-    os.chmod(out, 0o700)
-    tls_key = ec.generate_private_key(ec.SECP256R1())
-    cert = _node_cert(ca_cert, ca_key, node_id, tls_key, ips, days)
-    _write_private(out / TLS_KEY, tls_key)
-    _write_cert(out / TLS_CERT, cert)
-    _write_cert(out / CA_CERT, ca_cert)
+    out, cert = _issue_tls(dir, node_id, ips, days)
     new = dataclasses.replace(entry, certificate_fingerprint=certificate_fingerprint(cert))
     _save_keyring(dir, Keyring({**keyring.nodes, node_id: new}, keyring.fleet_id))
     return out
