@@ -7,8 +7,8 @@ comes from the emulator's truth (body origins, `formation.min_separation_m`); th
 comes from its own NAMED_VALUE_FLOAT "avoid" in the truth rows and its STATUSTEXT.
 
 `avoid-lossy` adds a lossy radio (every other boat drops 20 % of usv2's samples, seeded) and a
-rogue publisher on the fleet's keys. CI runs crossing and swap `avoid-lossy` (about 50 s of wall
-time each); `-m full` adds every encounter's `avoid` and the `off` variants, which show the
+rogue publisher on the fleet's keys. CI runs crossing and swap `avoid-lossy` at 8x (about 25 s
+of wall time each); `-m full` adds every encounter's `avoid` and the `off` variants, which show the
 encounters are real: without the layer the boats come within one hull length.
 """
 
@@ -23,6 +23,7 @@ import yaml
 
 from hil.rig import fleet_counters_of, run_variant, write_run_files
 from hil.scenario import ResolvedScenario, load_scenario, resolve, resolve_mapping
+from hil.serve import with_speed
 from hil.shipfiles import (
     check_rig_scenario,
     fleet_file_for,
@@ -38,6 +39,10 @@ SCENARIOS = ROOT / "config" / "scenarios"
 
 pytestmark = pytest.mark.rig
 
+# CI's two encounter runs at 8x instead of the scenarios' 4x, to keep the default suite short:
+# two boats leave the two cores the headroom (`-m full` runs every encounter at 4x).
+LOSSY_RIG_SPEED = 8.0
+
 # Kept apart: at least two hull lengths between body origins (the layer's safe distance is 2.5).
 KEEP_HULLS = 2.0
 # Without the layer these encounters are collisions: closer than one hull length.
@@ -45,9 +50,12 @@ OFF_HULLS = 1.0
 
 
 def _run(
-    tmp_path_factory: pytest.TempPathFactory, scenario: str, variant: str
+    tmp_path_factory: pytest.TempPathFactory, scenario: str, variant: str, speed: float = 0.0
 ) -> tuple[ResolvedScenario, Path, dict[str, Any]]:
+    """`speed` > 0 runs the rig at that factor instead of the scenario's."""
     r = resolve(SCENARIOS / f"{scenario}.yaml", variant)[0]
+    if speed > 0.0:
+        r = with_speed(r, speed)
     out = tmp_path_factory.mktemp(f"{scenario}-{variant}")
     return r, out, run_variant(r, out, progress=None)
 
@@ -151,7 +159,7 @@ def test_every_encounter_keeps_two_hull_lengths(
 def test_over_a_lossy_radio_with_a_rogue_two_hull_lengths_are_kept(
     tmp_path_factory: pytest.TempPathFactory, scenario: str
 ) -> None:
-    r, out, doc = _run(tmp_path_factory, scenario, "avoid-lossy")
+    r, out, doc = _run(tmp_path_factory, scenario, "avoid-lossy", LOSSY_RIG_SPEED)
     _check_kept_apart(r, out, doc)
     _check_lossy(out, doc)
 
