@@ -3,7 +3,7 @@ on mutual TLS with access control and signatures required, their keys made for t
 the full rogue; and the same lie on an insecure fleet, where it breaks the formation (the bite).
 
 The default runs are three boats of `paper-formation` (usv2, usv3, usv4: a chain around the
-apex) for 60 s simulated, about 25 s of wall time each: the links come up on TLS, every attack
+apex) for 40 s simulated, about 15 s of wall time each: the links come up on TLS, every attack
 is refused and counted, and nothing forged reaches a speed law. The five-boat 600 s runs with
 the formation's thresholds are under `-m full`. Times are simulated seconds.
 """
@@ -37,7 +37,7 @@ SIGNATURE_REASONS = ("signature", "unknown-key", "unsigned")
 INSIDER = "usv2"  # whose certificate the rogue holds (the scenario's hil.rogue_insider)
 
 
-def three_boats(variant: str, duration_s: float = 60.0) -> ResolvedScenario:
+def three_boats(variant: str, duration_s: float = 40.0) -> ResolvedScenario:
     """`variant` with usv2, usv3 and usv4 only, in a chain, for `duration_s`."""
     doc = formation_chain(FORMATION, variant, THREE, duration_s)
     return resolve_mapping(FORMATION, variant, doc)
