@@ -531,3 +531,16 @@ def test_arbitrary_data_only_ever_raises_config_error(data: dict[str, Any]) -> N
         assert str(err).startswith(f"{SRC}: ")
         assert "\n" not in str(err)
         assert err.reason
+
+
+def test_a_nul_character_in_a_string_is_a_config_error() -> None:
+    """Found by the scenario loader's fuzzing: `vessel: "\\0"` reached the file system, whose
+    ValueError (embedded null byte) escaped the loader."""
+
+    @dataclass(frozen=True)
+    class Named:
+        vessel: str
+
+    with pytest.raises(ConfigError, match="vessel: a string with a NUL character"):
+        build(Named, {"vessel": "\x00"}, "f.yaml")
+    assert build(Named, {"vessel": "v.yaml"}, "f.yaml").vessel == "v.yaml"

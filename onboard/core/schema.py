@@ -262,6 +262,9 @@ def _convert(tp: Any, value: Any, source: str, key: str, meta: Mapping[str, Any]
     if tp is str:
         if not isinstance(value, str):
             raise wrong("a string", bool_hint)
+        if "\x00" in value:
+            # No file name, id or text of ours holds one, and the OS refuses it in a path.
+            raise ConfigError(source, key, "a string with a NUL character")
         return value
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         for member in tp:
