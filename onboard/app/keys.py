@@ -682,8 +682,13 @@ def main(argv: list[str]) -> int:
     p.add_argument("dir", type=Path)
     p.add_argument("--fleet-id", help="the fleet's id (default: DIR's name)")
     p.add_argument("--days", type=int, default=3650, help="the CA's validity (default 3650)")
-    for name, role in (("add-boat", "boat"), ("add-base", "base")):
-        p = sub.add_parser(name, help=f"a {role}: TLS certificate and key, signing key")
+    # The commands that issue a node's certificate: its addresses (SANs) and validity.
+    for name, role, what in (
+        ("add-boat", "boat", "a boat: TLS certificate and key, signing key"),
+        ("add-base", "base", "a base: TLS certificate and key, signing key"),
+        ("renew", None, "a node's TLS certificate issued again (same signing key)"),
+    ):
+        p = sub.add_parser(name, help=what)
         p.add_argument("dir", type=Path)
         p.add_argument("node_id")
         p.add_argument(
@@ -692,14 +697,6 @@ def main(argv: list[str]) -> int:
         )  # fmt: skip
         p.add_argument("--days", type=int, default=825, help="certificate validity (825)")
         p.set_defaults(role=role)
-    p = sub.add_parser("renew", help="a node's TLS certificate issued again (same signing key)")
-    p.add_argument("dir", type=Path)
-    p.add_argument("node_id")
-    p.add_argument(
-        "--ip", action="append", default=[], metavar="A.B.C.D",
-        help="an IP address the node is reached at, as a SAN (repeatable)",
-    )  # fmt: skip
-    p.add_argument("--days", type=int, default=825, help="certificate validity (825)")
     p = sub.add_parser(
         "rotate", help="a new signing key listed as next; --promote: make it current"
     )
