@@ -477,7 +477,8 @@ def test_to_plain_is_json_serialisable_and_round_trips() -> None:
 
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
-names = st.text(st.characters(exclude_categories=["Cs"]), max_size=8)
+# Any text a config string may hold: no lone surrogates, and no NUL (refused, a ConfigError).
+names = st.text(st.characters(exclude_categories=["Cs"], exclude_characters="\x00"), max_size=8)
 slots = st.builds(
     Slot,
     bearing_deg=st.floats(-180, 180),
