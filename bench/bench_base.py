@@ -41,7 +41,7 @@ from typing import Any
 import aiohttp
 import yaml
 
-from bench.table import Row, print_table, write_json
+from bench.table import Row, report
 from onboard.core.stats import median_p99
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -431,15 +431,11 @@ def main(argv: list[str] | None = None) -> int:
          None),
         ("  baseline: samples it received [Hz]", r["baseline_hz"], None),
     ]  # fmt: skip
-    ok = print_table(rows)
     codes = json.dumps(r["exit_codes"])
-    print(f"window {r['window_s']:.1f} s after {WARMUP_S:g} s warm-up; "
-          f"{len(r['latencies_s'])} latencies; exit codes {codes}")  # fmt: skip
-    print("targets met" if ok else "TARGETS MISSED")
-    if args.json:
-        write_json(args.json, "bench_base", rows, ok,
-                   {"window_s": r["window_s"], "exit_codes": r["exit_codes"]})  # fmt: skip
-    return 0 if ok else 1
+    note = (f"window {r['window_s']:.1f} s after {WARMUP_S:g} s warm-up; "
+            f"{len(r['latencies_s'])} latencies; exit codes {codes}")  # fmt: skip
+    extra = {"window_s": r["window_s"], "exit_codes": r["exit_codes"]}
+    return report("bench_base", rows, args.json, extra, (note,))
 
 
 if __name__ == "__main__":

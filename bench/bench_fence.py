@@ -16,7 +16,7 @@ import statistics
 import sys
 import time
 
-from bench.table import Row, print_table, write_json
+from bench.table import Row, report
 from onboard.core.fence import (
     AllowedArea,
     Circle,
@@ -76,11 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         ("fence tick p99 [us]", p99, None),
         ("  baseline: one signed distance, median [us]", base, None),
     ]
-    ok = print_table(rows)
-    print("targets met" if ok else "TARGETS MISSED")
-    if args.json:
-        write_json(args.json, "bench_fence", rows, ok)
-    return 0 if ok else 1
+    return report("bench_fence", rows, args.json)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from bench.table import Row, print_table, write_json
+from bench.table import Row, report
 from hil.rig import run_variant
 from hil.scenario import load_scenario, resolve_mapping
 from onboard.core.schema import deep_merge
@@ -166,12 +166,8 @@ def main(argv: list[str] | None = None) -> int:
             ("  CPU usv-hil serve [%]", s["cpu_serve"], None),
             ("  fallbacks after start (all boats)", float(s["late_fallbacks"]), ("<=", 0.0)),
         ]
-    ok = print_table(rows)
-    print("formation:", json.dumps(f["formation"]))
-    print("targets met" if ok else "TARGETS MISSED")
-    if args.json:
-        write_json(args.json, "bench_fleet", rows, ok, {"formation": f["formation"]})
-    return 0 if ok else 1
+    notes = ("formation: " + json.dumps(f["formation"]),)
+    return report("bench_fleet", rows, args.json, {"formation": f["formation"]}, notes)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ from typing import Any
 
 import yaml
 
-from bench.table import Row, print_table, write_json
+from bench.table import Row, report
 from hil.rig import run_variant
 from hil.scenario import load_scenario, resolve_mapping
 from hil.serve import with_speed
@@ -166,11 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         ("  baseline: reader of the same stream [%]", s20.get("cpu_baseline_pct"), None),
         ("rig real-time factor (300 s, asked 30x)", rig, (">=", 10.0)),
     ]
-    ok = print_table(rows)
-    print("targets met" if ok else "TARGETS MISSED")
-    if args.json:
-        write_json(args.json, "bench_onboard", rows, ok)
-    return 0 if ok else 1
+    return report("bench_onboard", rows, args.json)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import statistics
 import sys
 import time
 
-from bench.table import Row, print_table, write_json
+from bench.table import Row, report
 from onboard.core.estimate import NavState
 from onboard.core.separation import (
     Neighbour,
@@ -139,11 +139,7 @@ def main(argv: list[str] | None = None) -> int:
             None,
         ),
     ]
-    ok = print_table(rows)
-    if args.json:
-        write_json(args.json, "bench_separation", rows, ok)
-    print("targets met" if ok else "TARGETS MISSED")
-    return 0 if ok else 1
+    return report("bench_separation", rows, args.json)
 
 
 if __name__ == "__main__":

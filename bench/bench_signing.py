@@ -26,7 +26,7 @@ from collections.abc import Callable
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from nacl.signing import SigningKey
 
-from bench.table import Row, print_table, write_json
+from bench.table import Row, report
 from onboard.core.peer_codec import PeerSample, StatusFlags, encode, encode_signed
 from onboard.core.peer_table import PeerTable
 from onboard.core.signing import Keyring, MessageAuth, NodeEntry, Signer
@@ -136,11 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         ("  signed sample, ids paper5/usv1 [bytes]", float(len(paper)), None),
         ("  baseline: unsigned, ids paper5/usv1 [bytes]", float(len(unsigned)), None),
     ]  # fmt: skip
-    ok = print_table(rows)
-    if args.json:
-        write_json(args.json, "bench_signing", rows, ok)
-    print("targets met" if ok else "TARGETS MISSED")
-    return 0 if ok else 1
+    return report("bench_signing", rows, args.json)
 
 
 if __name__ == "__main__":

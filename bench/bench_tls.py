@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.bench_fleet import _fleet_summaries
-from bench.table import Row, print_table, write_json
+from bench.table import Row, report
 from hil.rig import run_variant
 from hil.scenario import formation_chain, resolve_mapping
 
@@ -171,11 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         ("one-way put latency, median, plain TCP [ms]", echo_plain, None),
         ("one-way put latency, median, TLS [ms]", echo_tls, None),
     ]
-    ok = print_table(rows)
-    print("targets met" if ok else "TARGETS MISSED")
-    if args.json:
-        write_json(args.json, "bench_tls", rows, ok)
-    return 0 if ok else 1
+    return report("bench_tls", rows, args.json)
 
 
 if __name__ == "__main__":

@@ -53,3 +53,21 @@ def write_json(
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=2) + "\n")
+
+
+def report(
+    bench: str,
+    rows: list[Row],
+    json_path: str | Path | None = None,
+    extra: dict[str, object] | None = None,
+    notes: tuple[str, ...] = (),
+) -> int:
+    """A benchmark's ending: the table, its `notes` lines, the verdict, the JSON when asked
+    (`--json PATH`); the exit code, 0 when every target is met."""
+    ok = print_table(rows)
+    for line in notes:
+        print(line)
+    print("targets met" if ok else "TARGETS MISSED")
+    if json_path:
+        write_json(json_path, bench, rows, ok, extra)
+    return 0 if ok else 1
